@@ -1,0 +1,67 @@
+"""Pure D2Q9 functions on populations stored as deviations from the rest state.
+
+Populations are stored as ``g_i = f_i - w_i`` (the rest equilibrium at rho = 1 subtracted), as
+lbmpy does: in f32 this keeps ~3 more significant digits of the small departures from rest that
+carry the flow (PERF_NOTES.md). Then ``rho = 1 + sum g_i`` and ``rho u = sum g_i c_i``.
+"""
+
+import taichi as ti
+import taichi.math as tm
+
+from .lattice import CX, CY, Q, WEIGHTS
+
+vec9 = ti.types.vector(Q, float)
+
+
+@ti.func
+def density_deviation(g: vec9) -> float:
+    """rho - 1 = sum_i g_i."""
+    return g.sum()
+
+
+@ti.func
+def momentum(g: vec9) -> tm.vec2:
+    """rho u = sum_i g_i c_i (the rest state carries no momentum)."""
+    jx = 0.0
+    jy = 0.0
+    for i in ti.static(range(Q)):
+        if ti.static(CX[i] != 0):
+            jx += CX[i] * g[i]
+        if ti.static(CY[i] != 0):
+            jy += CY[i] * g[i]
+    return tm.vec2(jx, jy)
+
+
+@ti.func
+def equilibrium_polynomial(i: ti.template(), u: tm.vec2, usq: float) -> float:
+    """1 + 3 c_i.u + 9/2 (c_i.u)^2 - 3/2 u.u (METHOD.md eq. 2 without w_i rho)."""
+    cu = CX[i] * u[0] + CY[i] * u[1]
+    return 1.0 + 3.0 * cu + 4.5 * cu * cu - 1.5 * usq
+
+
+@ti.func
+def equilibrium_deviation(drho: float, u: tm.vec2) -> vec9:
+    """f_i^eq(rho, u) - w_i, written so that no O(1) term is rounded away in f32."""
+    rho = 1.0 + drho
+    usq = u.dot(u)
+    geq = vec9(0.0)
+    for i in ti.static(range(Q)):
+        cu = CX[i] * u[0] + CY[i] * u[1]
+        geq[i] = WEIGHTS[i] * (drho + rho * (3.0 * cu + 4.5 * cu * cu - 1.5 * usq))
+    return geq
+
+
+@ti.func
+def second_moment(g: vec9) -> tm.vec3:
+    """(Pi_xx, Pi_xy, Pi_yy) = sum_i f_i c_i c_i, including the rest part sum w_i c c = I/3."""
+    pxx = 1.0 / 3.0
+    pxy = 0.0
+    pyy = 1.0 / 3.0
+    for i in ti.static(range(Q)):
+        if ti.static(CX[i] != 0):
+            pxx += g[i]
+        if ti.static(CY[i] != 0):
+            pyy += g[i]
+        if ti.static(CX[i] * CY[i] != 0):
+            pxy += CX[i] * CY[i] * g[i]
+    return tm.vec3(pxx, pxy, pyy)

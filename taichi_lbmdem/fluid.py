@@ -1,0 +1,341 @@
+"""The D2Q9 fluid: static model, dynamic state, and the fused stream-collide step.
+
+Layout and loop structure follow what made Taichi fast on this machine (PERF_NOTES.md):
+populations in structure-of-arrays fields of shape (9, nx, ny) with y contiguous, two buffers
+swapped by reference, one *pull* kernel over the interior in which the outer loop over x is
+parallel and the inner loop over y is serial and wrap-free (so LLVM vectorises it), and a
+second kernel over a short list of special nodes (domain edges, obstacle surfaces) that knows
+about periodic images, pressure jumps and walls. Stored populations are post-collision values;
+one step pulls them along c_i (streaming), closes unknown directions, and collides.
+"""
+
+
+import dataclasses
+
+import numpy as np
+import taichi as ti
+import taichi.math as tm
+
+from . import runtime
+from .boundary import Face, NodeType, Wall, inamuro_closure
+from .collision import CollisionKind, make_collision
+from .equilibrium import density_deviation, equilibrium_deviation, momentum, vec9
+from .errors import ConfigError
+from .lattice import CX, CY, Q, WEIGHTS, equilibrium_numpy
+
+
+@dataclasses.dataclass
+class FluidConfig:
+    """Everything about the fluid that stays fixed during a run (lattice units throughout).
+
+    nx, ny: nodes along x and y. Wall faces sit on the outermost node rows, so a channel with
+    walls at y = 0 and y = ny - 1 has width H = ny - 1.
+    tau: BGK relaxation time; kinematic viscosity nu = (tau - 1/2)/3.
+    faces: a :class:`Wall` for each wall face; faces not listed are periodic (they must come in
+    opposite pairs).
+    pressure_drop: dp = p(left) - p(right) per period along x [lattice pressure, rho/3]; requires
+    periodic left/right. The flow is driven left to right for dp > 0.
+    body_force: a uniform force density (F_x, F_y) [lattice], applied with the Guo scheme.
+    obstacle: optional boolean mask (nx, ny) of solid nodes (static walls inside the domain).
+    collision: the collision operator.
+    rho0: reference density of the initial state and of the pressure jump's mean level.
+    """
+
+    nx: int
+    ny: int
+    tau: float
+    faces: dict = dataclasses.field(default_factory=dict)
+    pressure_drop: float = 0.0
+    body_force: tuple = (0.0, 0.0)
+    obstacle: np.ndarray | None = None
+    collision: CollisionKind = CollisionKind.BGK
+
+    def periodic(self, face: Face) -> bool:
+        return face not in self.faces
+
+    def validate(self) -> None:
+        if int(self.nx) < 3 or int(self.ny) < 3:
+            raise ConfigError(f"grid nx={self.nx}, ny={self.ny} is too small; use --set nx=... ny=... of at least 3")
+        if not self.tau > 0.5:
+            raise ConfigError(
+                f"tau={self.tau} must be > 0.5 (the viscosity (tau-1/2)/3 must be positive); use --set tau=0.6 or larger"
+            )
+        for a, b in ((Face.LEFT, Face.RIGHT), (Face.BOTTOM, Face.TOP)):
+            if self.periodic(a) != self.periodic(b):
+                raise ConfigError(f"faces {a.value} and {b.value} must both be walls or both periodic")
+        for face, wall in self.faces.items():
+            if not isinstance(face, Face) or not isinstance(wall, Wall):
+                raise ConfigError(f"faces must map Face to Wall, got {face!r}: {wall!r}")
+        if self.pressure_drop != 0.0 and not self.periodic(Face.LEFT):
+            raise ConfigError("pressure_drop needs periodic left/right faces; remove the left/right walls or set dp=0")
+        if self.obstacle is not None:
+            mask = np.asarray(self.obstacle, dtype=bool)
+            if mask.shape != (self.nx, self.ny):
+                raise ConfigError(f"obstacle mask has shape {mask.shape}, expected (nx, ny) = ({self.nx}, {self.ny})")
+        check_memory(self.nx, self.ny)
+
+
+def bytes_per_node() -> int:
+    """Two population buffers + moments + node type and owner."""
+    return (2 * Q + 3) * (runtime.precision() // 8) + 1 + 4
+
+
+def check_memory(nx: int, ny: int) -> None:
+    need = int(nx) * int(ny) * bytes_per_node()
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        return
+    if need > 0.8 * total:
+        raise ConfigError(
+            f"grid nx={nx} x ny={ny} needs {need / 2**30:.1f} GiB but this machine has {total / 2**30:.1f} GiB; "
+            "reduce --set nx/ny (or use --fp 32)"
+        )
+
+
+import os  # noqa: E402  (used by check_memory; kept next to it)
+
+
+def _boundary_node_list(cfg: FluidConfig, solid: np.ndarray) -> np.ndarray:
+    """Domain edge nodes plus non-solid nodes with a solid neighbour (static surfaces)."""
+    nx, ny = cfg.nx, cfg.ny
+    special = np.zeros((nx, ny), dtype=bool)
+    special[0, :] = special[-1, :] = special[:, 0] = special[:, -1] = True
+    padded = np.pad(solid, 1, constant_values=False)
+    near_solid = np.zeros_like(solid)
+    for cx, cy in zip(CX, CY):
+        near_solid |= padded[1 - cx : 1 - cx + nx, 1 - cy : 1 - cy + ny]
+    special |= near_solid & ~solid
+    special[0, :] |= True
+    return np.argwhere(special).astype(np.int32)
+
+
+@ti.data_oriented
+class FluidState:
+    """What changes: populations (post-collision, stored as f - w) and moments.
+
+    ``f[b, i, x, y]`` holds two buffers b = 0, 1; ``parity`` names the current one. A step reads
+    buffer ``parity`` and writes ``1 - parity``; swapping is flipping the integer, so one compiled
+    kernel serves both directions.
+    """
+
+    def __init__(self, nx: int, ny: int):
+        self.f = ti.field(float, shape=(2, Q, nx, ny))
+        self.drho = ti.field(float, shape=(nx, ny))  # rho - 1
+        self.velocity = ti.Vector.field(2, float, shape=(nx, ny))
+        self.parity = 0
+        self.steps_done = 0
+
+    def swap(self) -> None:
+        self.parity = 1 - self.parity
+
+    def populations(self) -> np.ndarray:
+        """Current populations f_i (not deviations), shape (9, nx, ny), float64."""
+        g = self.f.to_numpy()[self.parity].astype(np.float64)
+        return g + np.asarray(WEIGHTS).reshape(Q, 1, 1)
+
+
+@ti.data_oriented
+class FluidModel:
+    """What stays fixed: geometry, node types, faces, collision, forcing.
+
+    solids: optional object giving the velocity of moving solid owners (particles) through a
+    ``ti.func velocity_at(owner, position)``; None for static geometry only.
+    """
+
+    def __init__(self, cfg: FluidConfig, solids=None):
+        cfg.validate()
+        self.cfg = cfg
+        self.nx, self.ny = int(cfg.nx), int(cfg.ny)
+        self.force = tuple(float(v) for v in cfg.body_force)
+        self.with_force = any(v != 0.0 for v in self.force)
+        self.collision = make_collision(cfg.collision, cfg.tau, self.with_force)
+        self.periodic_x = cfg.periodic(Face.LEFT)
+        self.periodic_y = cfg.periodic(Face.BOTTOM)
+        self.delta_rho = 3.0 * float(cfg.pressure_drop)  # p = rho/3
+        self.with_pressure_jump = self.delta_rho != 0.0
+        velocity = {face: tuple(float(v) for v in cfg.faces[face].velocity) if face in cfg.faces else (0.0, 0.0) for face in Face}
+        self.face_velocity = velocity
+        self.solids = solids
+        self.moving_solids = solids is not None
+
+        solid = np.zeros((self.nx, self.ny), dtype=bool)
+        if cfg.obstacle is not None:
+            solid |= np.asarray(cfg.obstacle, dtype=bool)
+        self.static_solid = solid
+        self.has_solids = bool(solid.any()) or self.moving_solids
+        self.node_type = ti.field(ti.u8, shape=(self.nx, self.ny))
+        self.owner = ti.field(ti.i32, shape=(self.nx, self.ny))  # particle index of solid nodes, -1 if static
+        self.node_type.from_numpy(np.where(solid, NodeType.SOLID, NodeType.FLUID).astype(np.uint8))
+        self.owner.fill(-1)
+        nodes = _boundary_node_list(cfg, solid)
+        self.n_boundary = len(nodes)
+        self.boundary_nodes = ti.Vector.field(2, ti.i32, shape=max(self.n_boundary, 1))
+        self.boundary_nodes.from_numpy(nodes if len(nodes) else np.zeros((1, 2), np.int32))
+
+    # ------------------------------------------------------------------ state
+    def make_state(self, rho: np.ndarray | float = 1.0, velocity: np.ndarray | None = None) -> FluidState:
+        """A state at equilibrium with the given density (nx, ny) and velocity (nx, ny, 2)."""
+        state = FluidState(self.nx, self.ny)
+        rho = np.broadcast_to(np.asarray(rho, dtype=np.float64), (self.nx, self.ny))
+        u = np.zeros((self.nx, self.ny, 2)) if velocity is None else np.asarray(velocity, dtype=np.float64)
+        g = equilibrium_numpy(rho, u[..., 0], u[..., 1]) - np.asarray(WEIGHTS).reshape(Q, 1, 1)
+        g[:, self.static_solid] = 0.0
+        state.f.from_numpy(np.stack([g, g]).astype(runtime.numpy_float()))
+        self.compute_moments(state)
+        return state
+
+    # ------------------------------------------------------------------ step
+    def step(self, state: FluidState) -> None:
+        """One LBM step: stream + collide in the interior, then the special nodes."""
+        self._step(state.f, state.parity)
+        state.swap()
+        state.steps_done += 1
+
+    @ti.func
+    def pull(self, f: ti.template(), b: int, x: int, y: int) -> vec9:
+        """The nine populations arriving at an interior node from buffer b (no wrap needed)."""
+        g = vec9(0.0)
+        for i in ti.static(range(Q)):
+            g[i] = f[b, i, x - CX[i], y - CY[i]]
+        return g
+
+    @ti.kernel
+    def _step(self, f: ti.template(), parity: int):
+        self.stream_collide_interior(f, parity)
+        self.update_special_nodes(f, parity)
+
+    @ti.func
+    def stream_collide_interior(self, f: ti.template(), b_in: int):
+        """Interior nodes: plain pull streaming and collision (solid nodes set to rest)."""
+        b_out = 1 - b_in
+        force = tm.vec2(self.force)
+        for x in range(1, self.nx - 1):  # parallel over columns
+            for y in range(1, self.ny - 1):  # serial, contiguous: vectorised
+                out, _, _ = self.collision.collide(self.pull(f, b_in, x, y), force)
+                if ti.static(self.has_solids):
+                    fluid = self.node_type[x, y] != NodeType.SOLID
+                    for i in ti.static(range(Q)):
+                        f[b_out, i, x, y] = ti.select(fluid, out[i], 0.0)
+                else:
+                    for i in ti.static(range(Q)):
+                        f[b_out, i, x, y] = out[i]
+
+    @ti.func
+    def ghost_shift(self, f: ti.template(), b: int, i: ti.template(), sx: int, sy: int, jump: float) -> float:
+        """Kim & Pitsch (2007) periodic pressure condition, for a population crossing the x period.
+
+        The ghost node beyond the inlet (outlet) holds f^eq(rho_in (rho_out), u_image) plus the
+        non-equilibrium part of its periodic image, i.e. the image's post-collision value
+        shifted by w_i (rho_ghost - rho_image) P_i(u_image). The ghosts sit N + 1 nodes apart,
+        so rho_in - rho_out = 3 dp (N + 1)/N gives the gradient dp/N of a period N.
+        """
+        g = vec9(0.0)
+        for k in ti.static(range(Q)):
+            g[k] = f[b, k, sx, sy]
+        drho_image = density_deviation(g)
+        u = (momentum(g) - 0.5 * tm.vec2(self.force)) / (1.0 + drho_image)
+        cu = CX[i] * u[0] + CY[i] * u[1]
+        drho_ghost = jump * ti.static(0.5 * self.delta_rho * (self.nx + 1) / self.nx)
+        return (drho_ghost - drho_image) * WEIGHTS[i] * (1.0 + 3.0 * cu + 4.5 * cu * cu - 1.5 * u.dot(u))
+
+    @ti.func
+    def face_wall_velocity(self, x: int, y: int) -> tm.vec2:
+        """Wall velocity at an edge node; the side walls own the corners."""
+        u = tm.vec2(0.0)
+        if ti.static(not self.periodic_x):
+            if x == 0:
+                u = tm.vec2(self.face_velocity[Face.LEFT])
+            elif x == self.nx - 1:
+                u = tm.vec2(self.face_velocity[Face.RIGHT])
+        if ti.static(not self.periodic_y):
+            on_side = False
+            if ti.static(not self.periodic_x):
+                on_side = x == 0 or x == self.nx - 1
+            if not on_side:
+                if y == 0:
+                    u = tm.vec2(self.face_velocity[Face.BOTTOM])
+                elif y == self.ny - 1:
+                    u = tm.vec2(self.face_velocity[Face.TOP])
+        return u
+
+    @ti.func
+    def update_node(self, f: ti.template(), b_in: int, x: int, y: int):
+        """Pull, close unknown directions, collide, store: any node, at any position."""
+        g = vec9(0.0)
+        unknown = vec9(0.0)
+        u_wall = tm.vec2(0.0)
+        from_face = False
+        for i in ti.static(range(Q)):
+            sx = x - CX[i]
+            sy = y - CY[i]
+            jump = 0.0
+            if ti.static(self.periodic_x):
+                if sx < 0:
+                    sx += self.nx
+                    jump = 1.0  # entering at the inlet: the image upstream is at higher pressure
+                elif sx >= self.nx:
+                    sx -= self.nx
+                    jump = -1.0
+            if ti.static(self.periodic_y):
+                if sy < 0:
+                    sy += self.ny
+                elif sy >= self.ny:
+                    sy -= self.ny
+            inside = 0 <= sx < self.nx and 0 <= sy < self.ny
+            if inside and self.node_type[sx, sy] != NodeType.SOLID:
+                value = f[b_in, i, sx, sy]
+                if ti.static(self.with_pressure_jump):
+                    if jump != 0.0:
+                        value += self.ghost_shift(f, b_in, i, sx, sy, jump)
+                g[i] = value
+            else:
+                unknown[i] = 1.0
+                if inside:
+                    if ti.static(self.moving_solids):
+                        u_wall = self.solids.velocity_at(self.owner[sx, sy], tm.vec2(x, y))
+                else:
+                    from_face = True
+        if from_face:
+            u_wall = self.face_wall_velocity(x, y)
+        if unknown.sum() > 0:
+            g_here = vec9(0.0)
+            for i in ti.static(range(Q)):
+                g_here[i] = f[b_in, i, x, y]
+            g = inamuro_closure(g, unknown, u_wall, g_here)
+        out, _, _ = self.collision.collide(g, tm.vec2(self.force))
+        for i in ti.static(range(Q)):
+            f[1 - b_in, i, x, y] = out[i]
+
+    @ti.func
+    def update_special_nodes(self, f: ti.template(), b_in: int):
+        """Domain edges and static surfaces, listed once at set-up."""
+        for n in range(self.n_boundary):
+            x, y = self.boundary_nodes[n][0], self.boundary_nodes[n][1]
+            if self.node_type[x, y] == NodeType.SOLID:
+                for i in ti.static(range(Q)):
+                    f[1 - b_in, i, x, y] = 0.0
+            else:
+                self.update_node(f, b_in, x, y)
+
+    # ------------------------------------------------------------------ moments
+    @ti.kernel
+    def _moments(self, f: ti.template(), b: int, drho: ti.template(), velocity: ti.template()):
+        for x, y in drho:
+            if self.node_type[x, y] == NodeType.SOLID:
+                drho[x, y] = 0.0
+                velocity[x, y] = tm.vec2(0.0)
+            else:
+                g = vec9(0.0)
+                for i in ti.static(range(Q)):
+                    g[i] = f[b, i, x, y]
+                d = density_deviation(g)
+                drho[x, y] = d
+                velocity[x, y] = (momentum(g) - 0.5 * tm.vec2(self.force)) / (1.0 + d)
+
+    def compute_moments(self, state: FluidState) -> None:
+        """Fill state.drho and state.velocity from the current populations."""
+        self._moments(state.f, state.parity, state.drho, state.velocity)
+
+    def fluid_mask(self) -> np.ndarray:
+        return self.node_type.to_numpy() != NodeType.SOLID

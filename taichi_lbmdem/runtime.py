@@ -1,0 +1,93 @@
+"""Taichi initialisation: the one place that calls ``ti.init``.
+
+Importing the package never initialises Taichi; the CLI (or a test fixture) calls :func:`init`
+once, which fixes the architecture and the floating-point precision for the whole process.
+Kernels then use ``float`` and ``tm.vec2``, which follow ``default_fp``.
+"""
+
+from __future__ import annotations
+
+import enum
+import os
+
+from .errors import ConfigError
+
+
+class Arch(str, enum.Enum):
+    CPU = "cpu"
+    GPU = "gpu"  # any GPU backend Taichi finds (CUDA, Vulkan, Metal)
+    CUDA = "cuda"
+    VULKAN = "vulkan"
+
+
+_state: dict = {}
+
+
+def init(arch: str = "cpu", fp: int = 32, threads: int | None = None, debug: bool = False) -> None:
+    """Initialise Taichi once for this process.
+
+    arch: "cpu", "gpu", "cuda" or "vulkan". fp: 32 or 64 bits for all fields and kernels.
+    threads: CPU worker threads (default: all cores). A second call with the same settings is a
+    no-op; with different settings it is an error, since Taichi fields cannot change precision.
+    """
+    import taichi as ti
+
+    try:
+        arch_enum = Arch(arch)
+    except ValueError:
+        raise ConfigError(f"--arch {arch!r} is unknown; use one of: {', '.join(a.value for a in Arch)}") from None
+    if fp not in (32, 64):
+        raise ConfigError(f"--fp {fp} is unknown; use 32 or 64")
+    wanted = (arch_enum, fp, threads, debug)
+    if _state.get("settings") == wanted:
+        return
+    if "settings" in _state:
+        raise ConfigError(
+            f"Taichi is already initialised with {_state['settings'][:2]}; start a new process for arch={arch} fp={fp}"
+        )
+    backend = {
+        Arch.CPU: ti.cpu,
+        Arch.GPU: ti.gpu,
+        Arch.CUDA: ti.cuda,
+        Arch.VULKAN: ti.vulkan,
+    }[arch_enum]
+    kwargs = dict(
+        arch=backend,
+        default_fp=ti.f32 if fp == 32 else ti.f64,
+        default_ip=ti.i32,
+        enable_fallback=False,  # a run asked for a GPU must not quietly run on the CPU
+        debug=debug,
+        log_level=ti.WARN,
+        offline_cache=True,
+    )
+    if threads:
+        kwargs["cpu_max_num_threads"] = int(threads)
+    elif os.environ.get("TAICHI_LBMDEM_THREADS"):
+        kwargs["cpu_max_num_threads"] = int(os.environ["TAICHI_LBMDEM_THREADS"])
+    try:
+        ti.init(**kwargs)
+    except Exception as exc:  # Taichi raises plain RuntimeError when a backend is missing
+        raise ConfigError(f"--arch {arch}: Taichi could not start this backend ({exc}); use --arch cpu") from None
+    _state["settings"] = wanted
+    _state["arch_name"] = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
+
+
+def is_initialised() -> bool:
+    return "settings" in _state
+
+
+def precision() -> int:
+    """32 or 64: the precision chosen at :func:`init`."""
+    if "settings" not in _state:
+        raise RuntimeError("taichi_lbmdem.runtime.init() must be called before building a simulation")
+    return _state["settings"][1]
+
+
+def arch_name() -> str:
+    return _state.get("arch_name", "uninitialised")
+
+
+def numpy_float():
+    import numpy as np
+
+    return np.float32 if precision() == 32 else np.float64
