@@ -1,0 +1,141 @@
+"""The time loop: steps in chunks, diagnostics and guards between chunks, files as it goes."""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+
+from . import runtime
+from .errors import DivergenceError
+from .lattice import CS2
+from .output import RunDirectory
+from .scene import Scene
+from .simulation import Simulation
+
+
+class Progress:
+    """One stderr line with step rate, MLUPS and ETA, redrawn at most a few times a second."""
+
+    def __init__(self, total: int, nodes: int, enabled: bool):
+        self.total, self.nodes, self.enabled = total, nodes, enabled
+        self._last = 0.0
+
+    def update(self, step: int, elapsed: float, force: bool = False) -> None:
+        if not self.enabled:
+            return
+        now = time.perf_counter()
+        if not force and now - self._last < 0.25:
+            return
+        self._last = now
+        rate = step / elapsed if elapsed > 0 else 0.0
+        eta = (self.total - step) / rate if rate > 0 else float("nan")
+        frac = step / self.total if self.total else 1.0
+        bar = "#" * int(30 * frac)
+        sys.stderr.write(
+            f"\r[{bar:<30}] {100 * frac:5.1f}% step {step}/{self.total} {rate:8.0f} steps/s "
+            f"{rate * self.nodes / 1e6:7.1f} MLUPS ETA {eta:6.1f}s "
+        )
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def check_state(sim: Simulation, max_mach: float) -> None:
+    """Stability guards: NaN, negative density, Mach number."""
+    step = sim.step_count
+    mass = sim.mass()
+    if not math.isfinite(mass):
+        raise DivergenceError(step, "NaN in the populations (mass is not finite)", "lower the flow speed or raise tau")
+    rho_min = sim.min_density()
+    if not rho_min > 0:
+        raise DivergenceError(step, f"negative density (min rho = {rho_min:.3g})", "lower the pressure drop or flow speed, or raise tau")
+    mach = sim.max_speed() / math.sqrt(CS2)
+    if not mach <= max_mach:
+        raise DivergenceError(
+            step,
+            f"Mach number {mach:.3g} > max_mach {max_mach:g} (max |u| = {sim.max_speed():.3g})",
+            "lower the driving (pressure drop, force, wall speed) or raise tau",
+        )
+
+
+def run(scene: Scene, out: str, steps: int | None = None, quiet: bool = False, params: dict | None = None) -> dict:
+    """Run a scene to completion (or divergence, or Ctrl-C) and return the summary dict."""
+    scene.validate()
+    total = scene.steps if steps is None else int(steps)
+    names = [name for name, _ in scene.diagnostics]
+    rundir = RunDirectory(out, names)
+    nx, ny = scene.fluid.nx, scene.fluid.ny
+    rundir.write_params({"scene": scene.name, "steps": total, "params": params or scene.params,
+                         "arch": runtime.arch_name(), "fp": runtime.precision()})
+    rundir.write_summary(scene=scene.name, grid=[nx, ny], steps=0, wall_seconds=0.0, mlups=0.0,
+                         arch=runtime.arch_name(), fp=runtime.precision(), status="running")
+    t_start = time.perf_counter()
+    sim = Simulation(scene)
+    progress = Progress(total, nx * ny, enabled=not quiet)
+    loop_seconds = 0.0
+    timed_steps = 0
+    status, message = "ok", ""
+
+    def record() -> dict:
+        row = {"step": sim.step_count, "time": sim.step_count * scene.time_step, "mass": sim.mass(),
+               "kinetic_energy": sim.kinetic_energy(), "max_speed": sim.max_speed()}
+        for name, fn in scene.diagnostics:
+            row[name] = float(fn(sim))
+        rundir.append_row(row)
+        return row
+
+    def summary_now(row: dict, status_now: str) -> None:
+        mlups = timed_steps * nx * ny / loop_seconds / 1e6 if loop_seconds > 0 else 0.0
+        extra = {k: v for k, v in row.items() if k not in ("step", "time")}
+        rundir.write_summary(steps=sim.step_count, wall_seconds=time.perf_counter() - t_start, mlups=mlups,
+                             status=status_now, **extra)
+
+    try:
+        row = record()
+        if total > 0:  # the first step compiles the kernels: keep it out of the timed loop
+            sim.advance(1)
+            runtime_sync()
+        while sim.step_count < total:
+            chunk = min(scene.output_every - sim.step_count % scene.output_every, total - sim.step_count)
+            t0 = time.perf_counter()
+            sim.advance(chunk)
+            runtime_sync()
+            loop_seconds += time.perf_counter() - t0
+            timed_steps += chunk
+            if sim.step_count % scene.output_every == 0 or sim.step_count == total:
+                check_state(sim, scene.max_mach)
+                row = record()
+                summary_now(row, "running")
+            progress.update(sim.step_count, loop_seconds)
+        if sim.step_count % scene.output_every != 0 or total == 0:
+            check_state(sim, scene.max_mach)
+        final = {}
+        for fn in scene.finishers:
+            final.update(fn(sim))
+        progress.update(sim.step_count, loop_seconds, force=True)
+        summary_now(row, "ok")
+        rundir.write_summary(**final)
+    except DivergenceError as exc:
+        status, message = "diverged", str(exc)
+    except KeyboardInterrupt:
+        status, message = "interrupted", f"interrupted at step {sim.step_count}"
+    finally:
+        progress.close()
+        if status != "ok":
+            try:
+                row = record() if status == "interrupted" else {}
+            except Exception:  # the state may be unreadable after a failure; keep what we have
+                row = {}
+            summary_now(row, status)
+            rundir.write_summary(message=message)
+        rundir.close()
+    return rundir.summary
+
+
+def runtime_sync() -> None:
+    import taichi as ti
+
+    ti.sync()

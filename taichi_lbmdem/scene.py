@@ -1,0 +1,135 @@
+"""The public scene API: what a scene file builds and the runner executes.
+
+A scene file is plain Python with no side effects at import. It defines
+
+- ``Params``: a dataclass of every parameter (with defaults and units in the field comments);
+  every scene has ``nx`` and ``ny``. ``--set key=value`` overrides any field.
+- ``build(p: Params) -> Scene``: returns a :class:`Scene`.
+
+Example (a channel driven by a pressure drop)::
+
+    from dataclasses import dataclass
+    from taichi_lbmdem.scene import Scene, Wall, Face
+
+    @dataclass
+    class Params:
+        nx: int = 64        # nodes along x
+        ny: int = 33        # nodes along y (walls on the first and last row)
+        tau: float = 0.8    # BGK relaxation time
+        dp: float = 1e-3    # pressure drop per period [lattice pressure]
+        steps: int = 5000
+
+    def build(p):
+        scene = Scene("channel", nx=p.nx, ny=p.ny, tau=p.tau, steps=p.steps,
+                      walls={Face.BOTTOM: Wall(), Face.TOP: Wall()}, pressure_drop=p.dp)
+        scene.add_diagnostic("centre_speed", lambda sim: float(sim.velocity()[p.nx // 2, p.ny // 2, 0]))
+        return scene
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable
+
+import numpy as np
+
+from .boundary import Face, Wall
+from .collision import CollisionKind
+from .errors import ConfigError
+from .fluid import FluidConfig
+
+__all__ = ["Scene", "Face", "Wall", "CollisionKind"]
+
+Diagnostic = Callable[["object"], float]
+Finisher = Callable[["object"], dict]
+
+
+class Scene:
+    """A complete run description: fluid set-up, initial state, diagnostics, run controls.
+
+    Parameters (lattice units unless stated):
+        name: scene name written to summary.json.
+        nx, ny: grid nodes. tau: BGK relaxation time (> 1/2).
+        walls: {Face: Wall}; faces not given are periodic (in opposite pairs).
+        pressure_drop: p(left) - p(right) per period along x (periodic left/right only).
+        body_force: uniform force density (F_x, F_y), Guo forcing.
+        obstacle: boolean mask (nx, ny) of static solid nodes.
+        steps: default number of steps (the CLI's --steps overrides it).
+        output_every: steps between rows of timeseries.csv (and guard checks).
+        max_mach: stop the run when max |u| / c_s exceeds this (compressibility error grows as Ma^2).
+        time_step: physical seconds per lattice step, for the ``time`` column (1.0: lattice time).
+    """
+
+    def __init__(
+        self,
+        name: str,
+        nx: int,
+        ny: int,
+        tau: float,
+        steps: int = 1000,
+        walls: dict | None = None,
+        pressure_drop: float = 0.0,
+        body_force: tuple[float, float] = (0.0, 0.0),
+        obstacle: np.ndarray | None = None,
+        collision: CollisionKind | str = CollisionKind.BGK,
+        output_every: int = 100,
+        max_mach: float = 0.5,
+        time_step: float = 1.0,
+    ):
+        self.name = name
+        self.fluid = FluidConfig(
+            nx=int(nx),
+            ny=int(ny),
+            tau=float(tau),
+            faces=dict(walls or {}),
+            pressure_drop=float(pressure_drop),
+            body_force=tuple(float(v) for v in body_force),
+            obstacle=None if obstacle is None else np.asarray(obstacle, dtype=bool),
+            collision=CollisionKind(collision),
+        )
+        self.steps = int(steps)
+        self.output_every = int(output_every)
+        self.max_mach = float(max_mach)
+        self.time_step = float(time_step)
+        self.initial_density: np.ndarray | float = 1.0
+        self.initial_velocity: np.ndarray | None = None
+        self.diagnostics: list[tuple[str, Diagnostic]] = []
+        self.finishers: list[Finisher] = []
+        self.params: dict = {}
+
+    # -- initial state ---------------------------------------------------------------
+    def set_initial(self, density: np.ndarray | float = 1.0, velocity: np.ndarray | None = None) -> None:
+        """Start from equilibrium at this density (nx, ny) and velocity (nx, ny, 2)."""
+        nx, ny = self.fluid.nx, self.fluid.ny
+        density = np.broadcast_to(np.asarray(density, dtype=np.float64), (nx, ny))
+        if velocity is not None:
+            velocity = np.asarray(velocity, dtype=np.float64)
+            if velocity.shape != (nx, ny, 2):
+                raise ConfigError(f"initial velocity has shape {velocity.shape}, expected (nx, ny, 2) = ({nx}, {ny}, 2)")
+        self.initial_density = density
+        self.initial_velocity = velocity
+
+    # -- outputs ---------------------------------------------------------------------
+    def add_diagnostic(self, name: str, fn: Diagnostic) -> None:
+        """A column of timeseries.csv: fn(sim) -> float, evaluated every output_every steps.
+
+        Its last value is also written to summary.json under the same name.
+        """
+        if not name.isidentifier():
+            raise ConfigError(f"diagnostic name {name!r} must be an identifier (letters, digits, _)")
+        self.diagnostics.append((name, fn))
+
+    def on_finish(self, fn: Finisher) -> None:
+        """fn(sim) -> dict of final results merged into summary.json at the end of the run."""
+        self.finishers.append(fn)
+
+    def validate(self) -> None:
+        self.fluid.validate()
+        if self.steps < 0:
+            raise ConfigError(f"steps={self.steps} must be >= 0")
+        if self.output_every < 1:
+            raise ConfigError(f"output_every={self.output_every} must be >= 1")
+
+
+def dataclass_fields(params_type) -> dict:
+    return {f.name: f for f in dataclasses.fields(params_type)}
