@@ -11,6 +11,7 @@ one step pulls them along c_i (streaming), closes unknown directions, and collid
 
 
 import dataclasses
+import os
 
 import numpy as np
 import taichi as ti
@@ -77,7 +78,8 @@ class FluidConfig:
 
 def bytes_per_node() -> int:
     """Two population buffers + moments + node type and owner."""
-    return (2 * Q + 3) * (runtime.precision() // 8) + 1 + 4
+    word = runtime.precision() // 8 if runtime.is_initialised() else 4
+    return (2 * Q + 3) * word + 1 + 4
 
 
 def check_memory(nx: int, ny: int) -> None:
@@ -91,9 +93,6 @@ def check_memory(nx: int, ny: int) -> None:
             f"grid nx={nx} x ny={ny} needs {need / 2**30:.1f} GiB but this machine has {total / 2**30:.1f} GiB; "
             "reduce --set nx/ny (or use --fp 32)"
         )
-
-
-import os  # noqa: E402  (used by check_memory; kept next to it)
 
 
 def _boundary_node_list(cfg: FluidConfig, solid: np.ndarray) -> np.ndarray:

@@ -87,6 +87,7 @@ class Scene:
             obstacle=None if obstacle is None else np.asarray(obstacle, dtype=bool),
             collision=CollisionKind(collision),
         )
+        self.fluid.validate()  # fail on bad input before the scene derives anything from it
         self.steps = int(steps)
         self.output_every = int(output_every)
         self.max_mach = float(max_mach)
