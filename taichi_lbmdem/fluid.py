@@ -20,7 +20,7 @@ import taichi.math as tm
 from . import runtime
 from .boundary import Face, NodeType, Wall, inamuro_closure
 from .collision import CollisionKind, make_collision
-from .equilibrium import density_deviation, equilibrium_deviation, momentum, vec9
+from .equilibrium import density_deviation, momentum, second_moment, vec9
 from .errors import ConfigError
 from .lattice import CX, CY, Q, WEIGHTS, equilibrium_numpy
 
@@ -77,9 +77,9 @@ class FluidConfig:
 
 
 def bytes_per_node() -> int:
-    """Two population buffers + moments + node type and owner."""
+    """Two population buffers, six moments, node type and owner."""
     word = runtime.precision() // 8 if runtime.is_initialised() else 4
-    return (2 * Q + 3) * word + 1 + 4
+    return (2 * Q + 6) * word + 1 + 4
 
 
 def check_memory(nx: int, ny: int) -> None:
@@ -95,17 +95,42 @@ def check_memory(nx: int, ny: int) -> None:
         )
 
 
-def _boundary_node_list(cfg: FluidConfig, solid: np.ndarray) -> np.ndarray:
-    """Domain edge nodes plus non-solid nodes with a solid neighbour (static surfaces)."""
-    nx, ny = cfg.nx, cfg.ny
-    special = np.zeros((nx, ny), dtype=bool)
-    special[0, :] = special[-1, :] = special[:, 0] = special[:, -1] = True
-    padded = np.pad(solid, 1, constant_values=False)
-    near_solid = np.zeros_like(solid)
+def classify_solid(mask: np.ndarray) -> np.ndarray:
+    """Node types of a solid mask: its outer layer (mask nodes with a non-mask 8-neighbour) is
+    BOUNDARY, the Inamuro wall nodes on which the no-slip condition holds; the rest is SOLID.
+
+    Wall nodes sit on the solid's surface, as on the domain faces. Neighbours outside the domain
+    count as mask, so a solid touching a wall face has no surface there.
+    """
+    nx, ny = mask.shape
+    padded = np.pad(mask, 1, constant_values=True)
+    exposed = np.zeros_like(mask)
     for cx, cy in zip(CX, CY):
-        near_solid |= padded[1 - cx : 1 - cx + nx, 1 - cy : 1 - cy + ny]
-    special |= near_solid & ~solid
-    special[0, :] |= True
+        exposed |= ~padded[1 + cx : 1 + cx + nx, 1 + cy : 1 + cy + ny]
+    types = np.full(mask.shape, NodeType.FLUID, dtype=np.uint8)
+    types[mask] = NodeType.SOLID
+    types[mask & exposed] = NodeType.BOUNDARY
+    return types
+
+
+def check_solid_thickness(types: np.ndarray, what: str) -> None:
+    """Every wall node needs a solid neighbour, or the wall has no inside to close against."""
+    nx, ny = types.shape
+    solid = np.pad(types == NodeType.SOLID, 1, constant_values=True)
+    backed = np.zeros((nx, ny), dtype=bool)
+    for cx, cy in zip(CX, CY):
+        backed |= solid[1 + cx : 1 + cx + nx, 1 + cy : 1 + cy + ny]
+    thin = (types == NodeType.BOUNDARY) & ~backed
+    if thin.any():
+        x, y = np.argwhere(thin)[0]
+        raise ConfigError(f"{what} is too thin at node ({x}, {y}): solids must be at least 3 nodes across")
+
+
+def special_node_list(types: np.ndarray) -> np.ndarray:
+    """Domain edge nodes plus static wall nodes: the nodes the interior kernel cannot handle."""
+    special = types == NodeType.BOUNDARY
+    special[0, :] = special[-1, :] = True
+    special[:, 0] = special[:, -1] = True
     return np.argwhere(special).astype(np.int32)
 
 
@@ -122,6 +147,7 @@ class FluidState:
         self.f = ti.field(float, shape=(2, Q, nx, ny))
         self.drho = ti.field(float, shape=(nx, ny))  # rho - 1
         self.velocity = ti.Vector.field(2, float, shape=(nx, ny))
+        self.pi = ti.Vector.field(3, float, shape=(nx, ny))  # (Pi_xx, Pi_xy, Pi_yy), recorded with particles
         self.parity = 0
         self.steps_done = 0
 
@@ -138,11 +164,14 @@ class FluidState:
 class FluidModel:
     """What stays fixed: geometry, node types, faces, collision, forcing.
 
-    solids: optional object giving the velocity of moving solid owners (particles) through a
-    ``ti.func velocity_at(owner, position)``; None for static geometry only.
+    solids: optional moving solids (particles): an object with a ``ti.func velocity_at(owner,
+    position)`` giving the rigid velocity of solid ``owner`` at a point. With it, the step
+    records the pre-collision moments every step (for surface-stress integration), and
+    ``step`` leaves the particle surface nodes to the coupling (see coupling.py).
+    static_solids: optional (mask, owner) arrays (nx, ny) of fixed grains, classified once.
     """
 
-    def __init__(self, cfg: FluidConfig, solids=None):
+    def __init__(self, cfg: FluidConfig, solids=None, static_solids=None):
         cfg.validate()
         self.cfg = cfg
         self.nx, self.ny = int(cfg.nx), int(cfg.ny)
@@ -157,20 +186,29 @@ class FluidModel:
         self.face_velocity = velocity
         self.solids = solids
         self.moving_solids = solids is not None
+        self.record_moments = self.moving_solids
 
-        solid = np.zeros((self.nx, self.ny), dtype=bool)
+        mask = np.zeros((self.nx, self.ny), dtype=bool)
+        owner = np.full((self.nx, self.ny), -1, dtype=np.int32)
         if cfg.obstacle is not None:
-            solid |= np.asarray(cfg.obstacle, dtype=bool)
-        self.static_solid = solid
-        self.has_solids = bool(solid.any()) or self.moving_solids
+            mask |= np.asarray(cfg.obstacle, dtype=bool)
+        if static_solids is not None:
+            grain_mask, grain_owner = static_solids
+            mask |= grain_mask
+            owner = np.where(grain_mask, grain_owner, owner).astype(np.int32)
+        types = classify_solid(mask)
+        check_solid_thickness(types, "the obstacle mask")
+        self.static_types = types
+        self.static_owner = owner
+        self.has_solids = bool(mask.any()) or self.moving_solids
         self.node_type = ti.field(ti.u8, shape=(self.nx, self.ny))
-        self.owner = ti.field(ti.i32, shape=(self.nx, self.ny))  # particle index of solid nodes, -1 if static
-        self.node_type.from_numpy(np.where(solid, NodeType.SOLID, NodeType.FLUID).astype(np.uint8))
-        self.owner.fill(-1)
-        nodes = _boundary_node_list(cfg, solid)
-        self.n_boundary = len(nodes)
-        self.boundary_nodes = ti.Vector.field(2, ti.i32, shape=max(self.n_boundary, 1))
-        self.boundary_nodes.from_numpy(nodes if len(nodes) else np.zeros((1, 2), np.int32))
+        self.owner = ti.field(ti.i32, shape=(self.nx, self.ny))  # particle index of solid nodes, -1 if none
+        self.node_type.from_numpy(types)
+        self.owner.from_numpy(owner)
+        nodes = special_node_list(types)
+        self.n_special = len(nodes)
+        self.special_nodes = ti.Vector.field(2, ti.i32, shape=max(self.n_special, 1))
+        self.special_nodes.from_numpy(nodes if len(nodes) else np.zeros((1, 2), np.int32))
 
     # ------------------------------------------------------------------ state
     def make_state(self, rho: np.ndarray | float = 1.0, velocity: np.ndarray | None = None) -> FluidState:
@@ -179,17 +217,22 @@ class FluidModel:
         rho = np.broadcast_to(np.asarray(rho, dtype=np.float64), (self.nx, self.ny))
         u = np.zeros((self.nx, self.ny, 2)) if velocity is None else np.asarray(velocity, dtype=np.float64)
         g = equilibrium_numpy(rho, u[..., 0], u[..., 1]) - np.asarray(WEIGHTS).reshape(Q, 1, 1)
-        g[:, self.static_solid] = 0.0
+        g[:, self.static_types == NodeType.SOLID] = 0.0
         state.f.from_numpy(np.stack([g, g]).astype(runtime.numpy_float()))
         self.compute_moments(state)
         return state
 
     # ------------------------------------------------------------------ step
     def step(self, state: FluidState) -> None:
-        """One LBM step: stream + collide in the interior, then the special nodes."""
-        self._step(state.f, state.parity)
+        """One LBM step on static geometry: stream + collide in the interior, then the special nodes."""
+        self._step(state.f, state.parity, state.drho, state.velocity, state.pi)
         state.swap()
         state.steps_done += 1
+
+    @ti.kernel
+    def _step(self, f: ti.template(), parity: int, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+        self.stream_collide_interior(f, parity, drho, vel, pi)
+        self.update_special_nodes(f, parity, drho, vel, pi)
 
     @ti.func
     def pull(self, f: ti.template(), b: int, x: int, y: int) -> vec9:
@@ -199,26 +242,31 @@ class FluidModel:
             g[i] = f[b, i, x - CX[i], y - CY[i]]
         return g
 
-    @ti.kernel
-    def _step(self, f: ti.template(), parity: int):
-        self.stream_collide_interior(f, parity)
-        self.update_special_nodes(f, parity)
+    @ti.func
+    def store(self, f: ti.template(), b_in: int, x: int, y: int, g: vec9, out: vec9, drho_node: float,
+              u: tm.vec2, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+        """Write post-collision populations; with moving solids also the pre-collision moments."""
+        for i in ti.static(range(Q)):
+            f[1 - b_in, i, x, y] = out[i]
+        if ti.static(self.record_moments):
+            drho[x, y] = drho_node
+            vel[x, y] = u
+            pi[x, y] = second_moment(g)
 
     @ti.func
-    def stream_collide_interior(self, f: ti.template(), b_in: int):
+    def stream_collide_interior(self, f: ti.template(), b_in: int, drho: ti.template(), vel: ti.template(),
+                                pi: ti.template()):
         """Interior nodes: plain pull streaming and collision (solid nodes set to rest)."""
-        b_out = 1 - b_in
         force = tm.vec2(self.force)
         for x in range(1, self.nx - 1):  # parallel over columns
-            for y in range(1, self.ny - 1):  # serial, contiguous: vectorised
-                out, _, _ = self.collision.collide(self.pull(f, b_in, x, y), force)
+            for y in range(1, self.ny - 1):  # serial along the contiguous axis
+                g = self.pull(f, b_in, x, y)
+                out, drho_node, u = self.collision.collide(g, force)
                 if ti.static(self.has_solids):
                     fluid = self.node_type[x, y] != NodeType.SOLID
                     for i in ti.static(range(Q)):
-                        f[b_out, i, x, y] = ti.select(fluid, out[i], 0.0)
-                else:
-                    for i in ti.static(range(Q)):
-                        f[b_out, i, x, y] = out[i]
+                        out[i] = ti.select(fluid, out[i], 0.0)
+                self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
 
     @ti.func
     def ghost_shift(self, f: ti.template(), b: int, i: ti.template(), sx: int, sy: int, jump: float) -> float:
@@ -259,7 +307,8 @@ class FluidModel:
         return u
 
     @ti.func
-    def update_node(self, f: ti.template(), b_in: int, x: int, y: int):
+    def update_node(self, f: ti.template(), b_in: int, x: int, y: int, drho: ti.template(), vel: ti.template(),
+                    pi: ti.template()):
         """Pull, close unknown directions, collide, store: any node, at any position."""
         g = vec9(0.0)
         unknown = vec9(0.0)
@@ -290,32 +339,32 @@ class FluidModel:
                 g[i] = value
             else:
                 unknown[i] = 1.0
-                if inside:
-                    if ti.static(self.moving_solids):
-                        u_wall = self.solids.velocity_at(self.owner[sx, sy], tm.vec2(x, y))
-                else:
+                if not inside:
                     from_face = True
         if from_face:
             u_wall = self.face_wall_velocity(x, y)
+        if ti.static(self.moving_solids):
+            if self.node_type[x, y] == NodeType.BOUNDARY:
+                u_wall = self.solids.velocity_at(self.owner[x, y], tm.vec2(x, y))
         if unknown.sum() > 0:
             g_here = vec9(0.0)
             for i in ti.static(range(Q)):
                 g_here[i] = f[b_in, i, x, y]
             g = inamuro_closure(g, unknown, u_wall, g_here)
-        out, _, _ = self.collision.collide(g, tm.vec2(self.force))
-        for i in ti.static(range(Q)):
-            f[1 - b_in, i, x, y] = out[i]
+        out, drho_node, u = self.collision.collide(g, tm.vec2(self.force))
+        self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
 
     @ti.func
-    def update_special_nodes(self, f: ti.template(), b_in: int):
-        """Domain edges and static surfaces, listed once at set-up."""
-        for n in range(self.n_boundary):
-            x, y = self.boundary_nodes[n][0], self.boundary_nodes[n][1]
+    def update_special_nodes(self, f: ti.template(), b_in: int, drho: ti.template(), vel: ti.template(),
+                             pi: ti.template()):
+        """Domain edges and static wall nodes, listed once at set-up."""
+        for n in range(self.n_special):
+            x, y = self.special_nodes[n][0], self.special_nodes[n][1]
             if self.node_type[x, y] == NodeType.SOLID:
                 for i in ti.static(range(Q)):
                     f[1 - b_in, i, x, y] = 0.0
             else:
-                self.update_node(f, b_in, x, y)
+                self.update_node(f, b_in, x, y, drho, vel, pi)
 
     # ------------------------------------------------------------------ moments
     @ti.kernel

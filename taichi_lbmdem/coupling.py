@@ -1,0 +1,231 @@
+"""Fluid-particle coupling: moving Inamuro walls on disc surfaces, surface-stress forces.
+
+Per coupled step (METHOD.md section 7):
+
+1. :meth:`Coupling.reconstruct`: node types from the current discs, over each mobile disc's
+   bounding box only. A node with |x - x_p| <= R_p is inside; the inside nodes with a fluid
+   8-neighbour are BOUNDARY (wall) nodes, the rest SOLID. Fixed grains are part of the static
+   geometry, classified once by :class:`~taichi_lbmdem.fluid.FluidModel`.
+2. The fluid step, with the particle's BOUNDARY nodes closed by the Inamuro condition at the
+   local rigid velocity u_sl = u_p + Omega x (x - x_p) (METHOD.md eq. 8).
+3. :class:`SurfaceStress` (Inamuro, Maeba & Ogino 2000): force and torque on each mobile disc.
+
+Refill rule. Moving discs cover and uncover nodes only through the wall layer: a fluid node
+that a disc reaches becomes a wall node first (it keeps its populations and mass, and its
+unknown directions are closed at u_sl), and a wall node left behind becomes fluid with the
+populations it already carries, which are consistent with the wall velocity there. No node
+jumps from SOLID to FLUID while the disc moves less than one node per step, which the Mach
+guard ensures (|u| < 0.3). A node passing from SOLID to BOUNDARY starts from the rest state,
+which the closure only uses as the reference of its bounce-back fallback. Mass is lost or gained
+only where wall nodes turn SOLID or the reverse; the drift this leaves is measured in the tests.
+"""
+
+import dataclasses
+import enum
+import math
+
+import numpy as np
+import taichi as ti
+import taichi.math as tm
+
+from .boundary import NodeType
+from .errors import ConfigError
+from .lattice import CX, CY, Q
+
+
+class CouplingKind(str, enum.Enum):
+    SURFACE_STRESS = "surface_stress"
+
+
+@dataclasses.dataclass
+class SurfaceStressConfig:
+    """Inamuro, Maeba & Ogino (2000) surface-stress integration (METHOD.md section 4).
+
+    points: quadrature points N on the circle (the paper: 400).
+    offset: delta, the circle's distance outside the disc surface [lattice units]. The
+    bilinear stencil of each point must avoid the disc's SOLID interior (d <= R - 1), so
+    delta >= 0.5; the default 1.0 keeps it one node into the fluid.
+    """
+
+    points: int = 400
+    offset: float = 1.0
+
+    def validate(self) -> None:
+        if self.points < 8:
+            raise ConfigError(f"stress_points={self.points} is too few; use at least 8 (the paper uses 400)")
+        if not self.offset >= 0.5:
+            raise ConfigError(f"stress_offset={self.offset} must be >= 0.5 lattice units so that the stencil stays out of the disc")
+
+
+@ti.func
+def minimum_image(dx: float, period: float, periodic: ti.template()) -> float:
+    if ti.static(periodic):
+        dx -= period * ti.round(dx / period)
+    return dx
+
+
+@ti.data_oriented
+class Coupling:
+    """Mobile discs as moving walls in the fluid, and the hydrodynamic forces on them."""
+
+    def __init__(self, fluid, particles, mobile: np.ndarray, stress: SurfaceStressConfig):
+        stress.validate()
+        self.fluid = fluid
+        self.particles = particles
+        self.stress = stress
+        self.n_mobile = len(mobile)
+        self.mobile = ti.field(ti.i32, shape=max(self.n_mobile, 1))
+        self.mobile.from_numpy(np.asarray(mobile if len(mobile) else [0], dtype=np.int32))
+        radii = particles.radius.to_numpy()[mobile] if len(mobile) else np.zeros(1)
+        # half-width of the box a disc can touch in one step: its radius, one node of motion, the wall layer
+        self.half_box = int(math.ceil(float(radii.max()))) + 2
+        self.box = 2 * self.half_box + 1
+        self.nx, self.ny = fluid.nx, fluid.ny
+        self.periodic_x, self.periodic_y = fluid.periodic_x, fluid.periodic_y
+        self.static_type = ti.field(ti.u8, shape=(self.nx, self.ny))
+        self.static_owner = ti.field(ti.i32, shape=(self.nx, self.ny))
+        self.static_type.from_numpy(fluid.static_types)
+        self.static_owner.from_numpy(fluid.static_owner)
+        self.omega_visc = 1.0 - 0.5 / fluid.cfg.tau  # (tau - 1/2)/tau in eq. (5)
+        self.inv_2tau = 0.5 / fluid.cfg.tau
+
+    # ---------------------------------------------------------------- box geometry
+    @ti.func
+    def box_node(self, p: int, a: int, b: int):
+        """Node (a, b) of disc p's bounding box, wrapped across periodic faces; valid=False if outside."""
+        centre = self.particles.pos[p]
+        x = int(ti.floor(centre[0])) - self.half_box + a
+        y = int(ti.floor(centre[1])) - self.half_box + b
+        valid = True
+        if ti.static(self.periodic_x):
+            x = x % self.nx
+        else:
+            valid = valid and 0 < x < self.nx - 1  # wall faces own the edge rows
+        if ti.static(self.periodic_y):
+            y = y % self.ny
+        else:
+            valid = valid and 0 < y < self.ny - 1
+        return x, y, valid
+
+    @ti.func
+    def offset_from(self, p: int, x: float, y: float) -> tm.vec2:
+        centre = self.particles.pos[p]
+        return tm.vec2(minimum_image(x - centre[0], self.nx, self.periodic_x),
+                       minimum_image(y - centre[1], self.ny, self.periodic_y))
+
+    # ---------------------------------------------------------------- reconstruction
+    @ti.func
+    def reconstruct(self):
+        """Node types around every mobile disc from its current position (three passes)."""
+        for m, a, b in ti.ndrange(self.n_mobile, self.box, self.box):  # forget the last step's marks
+            x, y, valid = self.box_node(self.mobile[m], a, b)
+            if valid:
+                self.fluid.node_type[x, y] = self.static_type[x, y]
+                self.fluid.owner[x, y] = self.static_owner[x, y]
+        for m, a, b in ti.ndrange(self.n_mobile, self.box, self.box):  # inside the disc
+            p = self.mobile[m]
+            x, y, valid = self.box_node(p, a, b)
+            if valid and self.static_type[x, y] == NodeType.FLUID:
+                r = self.offset_from(p, x, y)
+                if r.dot(r) <= self.particles.radius[p] ** 2:
+                    self.fluid.node_type[x, y] = NodeType.SOLID
+                    self.fluid.owner[x, y] = p
+        for m, a, b in ti.ndrange(self.n_mobile, self.box, self.box):  # the surface layer
+            p = self.mobile[m]
+            x, y, valid = self.box_node(p, a, b)
+            if valid and self.fluid.owner[x, y] == p and self.fluid.node_type[x, y] == NodeType.SOLID:
+                exposed = False
+                for i in ti.static(range(1, Q)):
+                    nx_, ny_ = self.wrap(x + CX[i], y + CY[i])
+                    if self.fluid.node_type[nx_, ny_] == NodeType.FLUID:
+                        exposed = True
+                if exposed:
+                    self.fluid.node_type[x, y] = NodeType.BOUNDARY
+
+    @ti.func
+    def wrap(self, x: int, y: int):
+        if ti.static(self.periodic_x):
+            x = (x + self.nx) % self.nx
+        if ti.static(self.periodic_y):
+            y = (y + self.ny) % self.ny
+        return x, y
+
+    @ti.func
+    def close_surfaces(self, f: ti.template(), b_in: int, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+        """Inamuro closure on every mobile disc's wall nodes, at the local rigid velocity."""
+        for m, a, b in ti.ndrange(self.n_mobile, self.box, self.box):
+            p = self.mobile[m]
+            x, y, valid = self.box_node(p, a, b)
+            if valid and self.fluid.node_type[x, y] == NodeType.BOUNDARY and self.fluid.owner[x, y] == p:
+                self.fluid.update_node(f, b_in, x, y, drho, vel, pi)
+
+    # ---------------------------------------------------------------- surface stress
+    @ti.func
+    def sample(self, drho: ti.template(), vel: ti.template(), pi: ti.template(), point: tm.vec2):
+        """Bilinear interpolation of rho, rho u and Pi (linear in f_i, so the same as interpolating f_i)."""
+        x0 = int(ti.floor(point[0]))
+        y0 = int(ti.floor(point[1]))
+        tx = point[0] - x0
+        ty = point[1] - y0
+        rho = 0.0
+        j = tm.vec2(0.0)
+        p2 = tm.vec3(0.0)
+        for corner in ti.static(range(4)):
+            ox, oy = corner % 2, corner // 2
+            w = (tx if ox else 1.0 - tx) * (ty if oy else 1.0 - ty)
+            x, y = self.wrap(x0 + ox, y0 + oy)
+            x = ti.min(ti.max(x, 0), self.nx - 1)
+            y = ti.min(ti.max(y, 0), self.ny - 1)
+            r = 1.0 + drho[x, y]
+            rho += w * r
+            j += w * r * vel[x, y]
+            p2 += w * pi[x, y]
+        return rho, j, p2
+
+    @ti.func
+    def surface_stress(self, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+        """F = sum_k {sigma.n - rho u [(u - u_p).n]} dS and its moment T (METHOD.md eqs. 5-7)."""
+        n_points = ti.static(self.stress.points)
+        for m in range(self.n_mobile):
+            p = self.mobile[m]
+            radius = self.particles.radius[p] + ti.static(self.stress.offset)
+            centre = self.particles.pos[p]
+            u_p = self.particles.vel[p]
+            d_s = 2.0 * math.pi * radius / n_points
+            force = tm.vec2(0.0)
+            torque = 0.0
+            for k in range(n_points):
+                theta = 2.0 * math.pi * (k + 0.5) / n_points
+                n = tm.vec2(ti.cos(theta), ti.sin(theta))
+                rho, j, p2 = self.sample(drho, vel, pi, centre + radius * n)
+                u = j / rho
+                # S = sum_i f_i (c_i - u)(c_i - u) = Pi - rho u u
+                sxx = p2[0] - rho * u[0] * u[0]
+                sxy = p2[1] - rho * u[0] * u[1]
+                syy = p2[2] - rho * u[1] * u[1]
+                pressure = rho / 3.0
+                a = ti.static(self.inv_2tau)
+                c = ti.static(self.omega_visc)
+                sigma_n = tm.vec2(-(a * pressure + c * sxx) * n[0] - c * sxy * n[1],
+                                  -c * sxy * n[0] - (a * pressure + c * syy) * n[1])
+                traction = sigma_n - rho * u * (u - u_p).dot(n)
+                force += traction * d_s
+                torque += radius * (n[0] * traction[1] - n[1] * traction[0]) * d_s
+            self.particles.f_hydro[p] = force
+            self.particles.t_hydro[p] = torque
+
+    # ---------------------------------------------------------------- the coupled step
+    @ti.kernel
+    def _fluid_step(self, f: ti.template(), parity: int, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+        self.reconstruct()  # 1. node types from the discs' positions
+        self.fluid.stream_collide_interior(f, parity, drho, vel, pi)  # 2. LBM: interior,
+        self.fluid.update_special_nodes(f, parity, drho, vel, pi)  # domain edges and static walls,
+        self.close_surfaces(f, parity, drho, vel, pi)  # and the moving disc surfaces
+        self.surface_stress(drho, vel, pi)  # 3. hydrodynamic force and torque
+
+    def step(self, state) -> None:
+        """One coupled step: fluid with moving walls, stress integration, then DEM (sub-cycled)."""
+        self._fluid_step(state.f, state.parity, state.drho, state.velocity, state.pi)
+        state.swap()
+        state.steps_done += 1
+        self.particles.advance()  # 4.-5. contacts, gravity and buoyancy, Newton-Euler
