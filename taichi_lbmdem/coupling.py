@@ -57,6 +57,14 @@ class SurfaceStressConfig:
             raise ConfigError(f"stress_offset={self.offset} must be >= 0.5 lattice units so that the stencil stays out of the disc")
 
 
+def index_field(ids) -> ti.Field:
+    """A Taichi field holding a (possibly empty) list of disc indices."""
+    ids = np.asarray(ids, dtype=np.int32)
+    field = ti.field(ti.i32, shape=max(len(ids), 1))
+    field.from_numpy(ids if len(ids) else np.zeros(1, np.int32))
+    return field
+
+
 @ti.func
 def minimum_image(dx: float, period: float, periodic: ti.template()) -> float:
     if ti.static(periodic):
@@ -68,14 +76,18 @@ def minimum_image(dx: float, period: float, periodic: ti.template()) -> float:
 class Coupling:
     """Mobile discs as moving walls in the fluid, and the hydrodynamic forces on them."""
 
-    def __init__(self, fluid, particles, mobile: np.ndarray, stress: SurfaceStressConfig):
+    def __init__(self, fluid, particles, mobile: np.ndarray, measured: np.ndarray, stress: SurfaceStressConfig):
+        """mobile: indices of the discs that move (reconstructed each step); measured: indices of
+        the discs whose hydrodynamic force is integrated (the mobile ones, plus fixed grains where
+        a scene asks for their drag)."""
         stress.validate()
         self.fluid = fluid
         self.particles = particles
         self.stress = stress
         self.n_mobile = len(mobile)
-        self.mobile = ti.field(ti.i32, shape=max(self.n_mobile, 1))
-        self.mobile.from_numpy(np.asarray(mobile if len(mobile) else [0], dtype=np.int32))
+        self.mobile = index_field(mobile)
+        self.n_measured = len(measured)
+        self.measured = index_field(measured)
         radii = particles.radius.to_numpy()[mobile] if len(mobile) else np.zeros(1)
         # half-width of the box a disc can touch in one step: its radius, one node of motion, the wall layer
         self.half_box = int(math.ceil(float(radii.max()))) + 2
@@ -186,8 +198,8 @@ class Coupling:
     def surface_stress(self, drho: ti.template(), vel: ti.template(), pi: ti.template()):
         """F = sum_k {sigma.n - rho u [(u - u_p).n]} dS and its moment T (METHOD.md eqs. 5-7)."""
         n_points = ti.static(self.stress.points)
-        for m in range(self.n_mobile):
-            p = self.mobile[m]
+        for m in range(self.n_measured):
+            p = self.measured[m]
             radius = self.particles.radius[p] + ti.static(self.stress.offset)
             centre = self.particles.pos[p]
             u_p = self.particles.vel[p]

@@ -169,9 +169,11 @@ class FluidModel:
     records the pre-collision moments every step (for surface-stress integration), and
     ``step`` leaves the particle surface nodes to the coupling (see coupling.py).
     static_solids: optional (mask, owner) arrays (nx, ny) of fixed grains, classified once.
+    record_moments: write the pre-collision moments (rho, u, Pi) every step, as the
+    surface-stress integration needs (on by default with moving solids).
     """
 
-    def __init__(self, cfg: FluidConfig, solids=None, static_solids=None):
+    def __init__(self, cfg: FluidConfig, solids=None, static_solids=None, record_moments: bool | None = None):
         cfg.validate()
         self.cfg = cfg
         self.nx, self.ny = int(cfg.nx), int(cfg.ny)
@@ -186,7 +188,7 @@ class FluidModel:
         self.face_velocity = velocity
         self.solids = solids
         self.moving_solids = solids is not None
-        self.record_moments = self.moving_solids
+        self.record_moments = self.moving_solids if record_moments is None else bool(record_moments)
 
         mask = np.zeros((self.nx, self.ny), dtype=bool)
         owner = np.full((self.nx, self.ny), -1, dtype=np.int32)

@@ -3,6 +3,9 @@
 - ``params.json``: the resolved scene parameters and run options, written before the first step.
 - ``timeseries.csv``: one row every ``output_every`` steps, flushed after each row. Columns:
   ``step, time, mass, kinetic_energy, max_speed``, then the scene's diagnostics.
+- ``particles.npz`` (scenes with discs): rewritten atomically at every saved frame, with arrays
+  ``step`` (frames,), ``x, y, angle, vx, vy, omega, fx, fy, torque`` (frames, particles) and
+  ``diameter, density, fixed`` (particles,). fx, fy, torque are hydrodynamic plus contact.
 - ``summary.json``: rewritten atomically at every row and at the end. Keys: ``scene``, ``grid``
   [nx, ny], ``steps`` (steps done), ``wall_seconds``, ``mlups``, ``arch``, ``fp``, ``status``
   ("running", then "ok", "diverged" or "interrupted"), ``message`` (why it stopped, if not ok),
@@ -16,6 +19,8 @@ import json
 import math
 import os
 from pathlib import Path
+
+import numpy as np
 
 from .errors import ConfigError
 
@@ -80,3 +85,27 @@ def _format(value) -> str:
     if isinstance(value, (int,)) and not isinstance(value, bool):
         return str(value)
     return repr(float(value))
+
+
+FRAME_KEYS = ("x", "y", "angle", "vx", "vy", "omega", "fx", "fy", "torque")
+
+
+class ParticleRecorder:
+    """Accumulates particle frames and rewrites particles.npz atomically after each one."""
+
+    def __init__(self, path: Path, diameter, density, fixed):
+        self.path = Path(path) / "particles.npz"
+        self.static = {"diameter": np.asarray(diameter), "density": np.asarray(density), "fixed": np.asarray(fixed)}
+        self.steps: list[int] = []
+        self.frames: dict[str, list] = {k: [] for k in FRAME_KEYS}
+
+    def add(self, step: int, snapshot: dict) -> None:
+        if self.steps and self.steps[-1] == step:
+            return
+        self.steps.append(int(step))
+        for k in FRAME_KEYS:
+            self.frames[k].append(np.asarray(snapshot[k], dtype=np.float64))
+        tmp = self.path.with_name("particles.tmp.npz")
+        np.savez(tmp, step=np.asarray(self.steps, dtype=np.int64),
+                 **{k: np.stack(v) for k, v in self.frames.items()}, **self.static)
+        os.replace(tmp, self.path)

@@ -9,7 +9,7 @@ import time
 from . import runtime
 from .errors import DivergenceError
 from .lattice import CS2
-from .output import RunDirectory
+from .output import ParticleRecorder, RunDirectory
 from .scene import Scene
 from .simulation import Simulation
 
@@ -75,6 +75,12 @@ def run(scene: Scene, out: str, steps: int | None = None, quiet: bool = False, p
     t_start = time.perf_counter()
     sim = Simulation(scene)
     progress = Progress(total, nx * ny, enabled=not quiet)
+    recorder = None
+    save_every = scene.output_every
+    if sim.particles is not None:
+        spec = scene.particles
+        recorder = ParticleRecorder(rundir.path, spec.diameter, spec.density, spec.fixed)
+        save_every = spec.save_every or scene.output_every
     loop_seconds = 0.0
     timed_steps = 0
     status, message = "ok", ""
@@ -87,6 +93,10 @@ def run(scene: Scene, out: str, steps: int | None = None, quiet: bool = False, p
         rundir.append_row(row)
         return row
 
+    def save_frame() -> None:
+        if recorder is not None:
+            recorder.add(sim.step_count, sim.particles.snapshot())
+
     def summary_now(row: dict, status_now: str) -> None:
         mlups = timed_steps * nx * ny / loop_seconds / 1e6 if loop_seconds > 0 else 0.0
         extra = {k: v for k, v in row.items() if k not in ("step", "time")}
@@ -95,11 +105,13 @@ def run(scene: Scene, out: str, steps: int | None = None, quiet: bool = False, p
 
     try:
         row = record()
+        save_frame()
         if total > 0:  # the first step compiles the kernels: keep it out of the timed loop
             sim.advance(1)
             runtime_sync()
         while sim.step_count < total:
-            chunk = min(scene.output_every - sim.step_count % scene.output_every, total - sim.step_count)
+            done = sim.step_count
+            chunk = min(scene.output_every - done % scene.output_every, save_every - done % save_every, total - done)
             t0 = time.perf_counter()
             sim.advance(chunk)
             runtime_sync()
@@ -109,6 +121,8 @@ def run(scene: Scene, out: str, steps: int | None = None, quiet: bool = False, p
                 check_state(sim, scene.max_mach)
                 row = record()
                 summary_now(row, "running")
+            if sim.step_count % save_every == 0 or sim.step_count == total:
+                save_frame()
             progress.update(sim.step_count, loop_seconds)
         if sim.step_count % scene.output_every != 0 or total == 0:
             check_state(sim, scene.max_mach)

@@ -40,6 +40,26 @@ from .fluid import FluidConfig
 
 __all__ = ["Scene", "Face", "Wall", "CollisionKind"]
 
+@dataclasses.dataclass
+class ParticleSpec:
+    """The discs of a scene, as given to :meth:`Scene.add_particles`."""
+
+    x: np.ndarray
+    y: np.ndarray
+    diameter: np.ndarray
+    density: np.ndarray
+    fixed: np.ndarray
+    vx: np.ndarray
+    vy: np.ndarray
+    omega: np.ndarray
+    gravity: tuple
+    fluid_density: float
+    contact: object
+    stress: object
+    fixed_forces: np.ndarray
+    save_every: int
+
+
 Diagnostic = Callable[["object"], float]
 Finisher = Callable[["object"], dict]
 
@@ -97,6 +117,41 @@ class Scene:
         self.diagnostics: list[tuple[str, Diagnostic]] = []
         self.finishers: list[Finisher] = []
         self.params: dict = {}
+        self.particles: ParticleSpec | None = None
+        self.video = False
+        self.frame_every = 0
+
+    # -- particles -------------------------------------------------------------------
+    def add_particles(self, x, y, diameter, density, fixed=None, vx=None, vy=None, omega=None, *,
+                      gravity: tuple[float, float] = (0.0, 0.0), fluid_density: float = 1.0,
+                      contact=None, stress=None, fixed_forces: bool = False, save_every: int = 0) -> None:
+        """Rigid discs (one call per scene; arrays or scalars, lattice units).
+
+        x, y: centres; diameter; density rho_s (the fluid's is ``fluid_density``, normally 1);
+        fixed: True for fixed grains (part of the static geometry: no-slip walls the fluid sees,
+        DEM partners of the mobile discs, never moved); vx, vy, omega: initial velocities.
+        gravity: (g_x, g_y) [dx/dt^2], applied with buoyancy to the discs only (the fluid carries no
+        hydrostatic gradient, METHOD.md section 3); zero or neutrally buoyant discs switch it off.
+        contact: :class:`taichi_lbmdem.dem.ContactParams` (DEM springs, damping, friction).
+        stress: :class:`taichi_lbmdem.coupling.SurfaceStressConfig` (quadrature points, offset).
+        fixed_forces: also integrate the fluid force on fixed grains (off: a scene pays for it
+        only where it reports the grains' drag).
+        save_every: steps between frames of particles.npz (0: every ``output_every`` steps).
+        """
+        if self.particles is not None:
+            raise ConfigError("add_particles was already called: pass all discs in one call")
+        n = np.atleast_1d(np.asarray(x, dtype=np.float64)).size
+
+        def full(v, default=0.0):
+            return np.broadcast_to(np.asarray(default if v is None else v, dtype=np.float64), (n,)).copy()
+
+        self.particles = ParticleSpec(
+            x=full(x), y=full(y), diameter=full(diameter), density=full(density),
+            fixed=np.broadcast_to(np.asarray(False if fixed is None else fixed, dtype=bool), (n,)).copy(),
+            vx=full(vx), vy=full(vy), omega=full(omega), gravity=tuple(float(g) for g in gravity),
+            fluid_density=float(fluid_density), contact=contact, stress=stress,
+            fixed_forces=np.broadcast_to(np.asarray(fixed_forces, dtype=bool), (n,)).copy(), save_every=int(save_every),
+        )
 
     # -- initial state ---------------------------------------------------------------
     def set_initial(self, density: np.ndarray | float = 1.0, velocity: np.ndarray | None = None) -> None:

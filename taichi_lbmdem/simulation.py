@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .boundary import Face
 from .fluid import FluidModel
 from .lattice import CS2
 from .scene import Scene
@@ -18,18 +19,48 @@ class Simulation:
     def __init__(self, scene: Scene):
         scene.validate()
         self.scene = scene
-        self.model = FluidModel(scene.fluid)
+        self.nx, self.ny = scene.fluid.nx, scene.fluid.ny
+        self.particles = None
+        self.coupling = None
+        if scene.particles is None:
+            self.model = FluidModel(scene.fluid)
+            self._step = self.model.step
+        else:
+            self._build_particles(scene)
         self.state = self.model.make_state(scene.initial_density, scene.initial_velocity)
-        self.nx, self.ny = self.model.nx, self.model.ny
         self._cache: dict = {}
-        self._fluid_mask = self.model.fluid_mask()
+
+    def _build_particles(self, scene: Scene) -> None:
+        from .coupling import Coupling, SurfaceStressConfig
+        from .particles import ParticleSystem
+
+        spec = scene.particles
+        walls = [face.value for face in scene.fluid.faces]
+        self.particles = ParticleSystem(
+            spec.x, spec.y, spec.diameter, spec.density, spec.fixed, spec.vx, spec.vy, spec.omega,
+            nx=self.nx, ny=self.ny, walls=walls, fluid_density=spec.fluid_density, gravity=spec.gravity,
+            contact=spec.contact,
+        )
+        grains = np.flatnonzero(spec.fixed)
+        mobile = np.flatnonzero(~spec.fixed)
+        mask, owner = disc_mask(self.nx, self.ny, spec.x[grains], spec.y[grains], spec.diameter[grains] / 2,
+                                grains, periodic_x=scene.fluid.periodic(Face.LEFT),
+                                periodic_y=scene.fluid.periodic(Face.BOTTOM))
+        measured = np.flatnonzero(~spec.fixed | spec.fixed_forces)
+        self.model = FluidModel(scene.fluid, solids=self.particles if len(mobile) else None,
+                                static_solids=(mask, owner), record_moments=len(measured) > 0)
+        if len(measured):
+            self.coupling = Coupling(self.model, self.particles, mobile, measured, spec.stress or SurfaceStressConfig())
+            self._step = self.coupling.step
+        else:
+            self._step = self.model.step
 
     @property
     def step_count(self) -> int:
         return self.state.steps_done
 
     def advance(self, n: int) -> None:
-        step = self.model.step
+        step = self._step
         for _ in range(n):
             step(self.state)
         self._cache.clear()
@@ -57,22 +88,43 @@ class Simulation:
 
     @property
     def fluid_mask(self) -> np.ndarray:
-        return self._fluid_mask
+        """Nodes that carry fluid (FLUID and wall nodes); changes as discs move."""
+        if "mask" not in self._cache:
+            self._cache["mask"] = self.model.fluid_mask()
+        return self._cache["mask"]
 
     def mass(self) -> float:
         """Total fluid mass: sum of rho over non-solid nodes, accumulated in float64."""
         if "mass" not in self._cache:
             g = self.state.f.to_numpy()[self.state.parity]
-            self._cache["mass"] = float(self._fluid_mask.sum() + g.sum(axis=0, dtype=np.float64)[self._fluid_mask].sum())
+            self._cache["mass"] = float(self.fluid_mask.sum() + g.sum(axis=0, dtype=np.float64)[self.fluid_mask].sum())
         return self._cache["mass"]
 
     def kinetic_energy(self) -> float:
         """Sum over fluid nodes of rho |u|^2 / 2 (lattice units, per unit depth)."""
         rho, u = self.density(), self.velocity()
-        return float(0.5 * (rho * (u**2).sum(axis=-1))[self._fluid_mask].sum())
+        return float(0.5 * (rho * (u**2).sum(axis=-1))[self.fluid_mask].sum())
 
     def max_speed(self) -> float:
         return float(np.sqrt((self.velocity() ** 2).sum(axis=-1)).max())
 
     def min_density(self) -> float:
-        return float(self.density()[self._fluid_mask].min())
+        return float(self.density()[self.fluid_mask].min())
+
+
+def disc_mask(nx: int, ny: int, x, y, radius, ids, periodic_x: bool, periodic_y: bool):
+    """Nodes with |node - centre| <= R for each disc, and the disc index owning each node."""
+    mask = np.zeros((nx, ny), dtype=bool)
+    owner = np.full((nx, ny), -1, dtype=np.int32)
+    gx, gy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    for cx, cy, r, k in zip(x, y, radius, ids):
+        dx = gx - cx
+        dy = gy - cy
+        if periodic_x:
+            dx -= nx * np.round(dx / nx)
+        if periodic_y:
+            dy -= ny * np.round(dy / ny)
+        inside = dx * dx + dy * dy <= r * r
+        mask |= inside
+        owner[inside] = k
+    return mask, owner
