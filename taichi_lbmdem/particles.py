@@ -1,0 +1,502 @@
+"""Rigid discs: state in Taichi fields, Newton-Euler integration with DEM sub-steps (METHOD.md section 3).
+
+Discs are 2D and per unit depth: a disc of diameter D and density rho_s has mass
+M = rho_s pi D^2/4 and moment of inertia I = M D^2/8. Fixed grains (the rock matrix) keep
+inv_mass = inv_inertia = 0 and are never moved.
+
+One fluid step (lattice time 1) is split into ``n_substeps`` DEM sub-steps of length h; each
+sub-step computes the contact forces from the positions and velocities at its start, then
+integrates every mobile disc with the semi-implicit (symplectic) Euler scheme
+
+    a      = (F_contact + F_hydro + F_body) / M,   alpha = (T_contact + T_hydro) / I
+    v     += a h
+    x     += v h                  (with the new v; wrapped into [0, L) along periodic axes)
+    Omega += alpha h
+    angle += Omega h
+
+F_hydro, T_hydro (written by the fluid coupling once per fluid step) are held constant over the
+sub-steps. F_body is gravity plus buoyancy, (rho_s - rho_f) (pi D^2/4) g: the fluid carries no
+hydrostatic gradient, so buoyancy is added here; it is compiled out when it vanishes for every
+mobile disc.
+
+Read as leapfrog, the stored v lags the positions by h/2. Springs see positions only, but a
+dashpot fed the stored v would act half a step late, which adds an O(h) error to the
+restitution (-2.7 % at e = 0.5 and t_c/20); the dashpots therefore see the synchronised velocity
+v + h/2 a_prev, with a_prev the acceleration of the last sub-step (fields acc_prev, alpha_prev),
+and the first sub-step of a contact gets an onset correction (:meth:`taichi_lbmdem.dem.ContactLaw.force`). The
+result is second order in h for a binary impact (restitution error -0.9 % at e = 0.5 and
+t_c/20, -0.2 % at t_c/40). The scheme conserves the linear and angular momentum of a contact
+pair exactly up to round-off (the pair forces are opposite bit for bit and share one contact
+point). Its stability limit for one contact is :func:`taichi_lbmdem.dem.critical_step`
+(h omega_n < 2 undamped, < 1.4 at zeta = 0.2); the default step t_c/20 ~ 0.16/omega_n stays well
+inside it.
+
+Schedules. "serial": the whole DEM advance of one fluid step is one ``ti.func``
+(:meth:`ParticleSystem.dem_stage`) whose sub-step loop runs in one thread, so it can be inlined
+into a larger fused kernel and :meth:`ParticleSystem.advance` is a single launch; for a few
+hundred discs on a CPU this beats parallel loops, which pay a thread-pool barrier per loop.
+"parallel": one launch per sub-step (:meth:`ParticleSystem.dem_substep`), parallel over discs,
+for GPUs and large systems. "auto" picks serial on a CPU and parallel otherwise.
+"""
+
+import math
+
+import numpy as np
+import taichi as ti
+import taichi.math as tm
+
+from . import runtime
+from .dem import DEM, ContactParams, all_pairs
+from .errors import ConfigError
+
+FACES = ("left", "right", "bottom", "top")
+
+
+def _face_names(walls) -> frozenset:
+    names = set()
+    for w in walls:
+        name = str(getattr(w, "value", w)).lower()
+        if name not in FACES:
+            raise ConfigError(f"walls: unknown face {w!r}; use a subset of {', '.join(FACES)}")
+        names.add(name)
+    for a, b in (("left", "right"), ("bottom", "top")):
+        if (a in names) != (b in names):
+            missing = b if a in names else a
+            raise ConfigError(f"walls: faces {a} and {b} must both be walls or both periodic; add or remove {missing}")
+    return frozenset(names)
+
+
+def _array(name: str, values, n: int | None, default: float | None = None) -> np.ndarray:
+    if values is None:
+        return np.full(n, default, dtype=np.float64)
+    a = np.atleast_1d(np.asarray(values, dtype=np.float64))
+    if a.ndim != 1:
+        raise ConfigError(f"particle {name} must be a 1-D array, got shape {a.shape}")
+    if n is not None and len(a) != n:
+        raise ConfigError(f"particle {name} has {len(a)} entries but x has {n}; give one value per disc")
+    if not np.all(np.isfinite(a)):
+        k = int(np.flatnonzero(~np.isfinite(a))[0])
+        raise ConfigError(f"particle {name}[{k}] = {a[k]} is not finite")
+    return a
+
+
+@ti.data_oriented
+class ParticleSystem:
+    """Rigid discs in a nx x ny lattice domain, with DEM contacts.
+
+    Construction (NumPy arrays, one entry per disc, lattice units): x, y (centres), diameter,
+    density (rho_s), fixed (bool, optional), vx, vy, omega (optional initial velocities; zero for
+    fixed grains). Keywords: nx, ny (the lattice); walls: the faces that are walls, a subset of
+    "left", "right", "bottom", "top" (the rest are periodic, in opposite pairs; wall planes lie on
+    the outermost node rows x = 0, x = nx - 1, y = 0, y = ny - 1; a periodic axis has period nx or
+    ny); fluid_density rho_f (buoyancy); gravity (g_x, g_y), the acceleration vector [dx/dt^2];
+    contact: :class:`~taichi_lbmdem.dem.ContactParams`; schedule: "auto" (serial on a CPU,
+    parallel otherwise), "serial" or "parallel".
+
+    Fields (n discs): pos, vel (vec2); angle, omega; radius, mass, inertia, inv_mass,
+    inv_inertia (0 for fixed grains); fixed (i32); f_hydro (vec2), t_hydro: hydrodynamic force and
+    torque, written by the coupling once per fluid step; f_contact (vec2), t_contact: contact
+    force and torque of the last sub-step (not computed for fixed grains); f_body (vec2): gravity
+    plus buoyancy; acc_prev (vec2), alpha_prev: the accelerations of the last sub-step.
+    mobile_ids: the indices of the mobile discs.
+
+    Attributes: n, n_mobile, nx, ny, walls, periodic_x, periodic_y, has_body_force, schedule,
+    n_substeps and dt_dem (sub-steps per fluid step and their length), dem (the
+    :class:`~taichi_lbmdem.dem.DEM`: contact law ``dem.law``, grid, contact slots, pair finders).
+
+    Methods: advance(dt=1) (one fluid step of DEM); velocity_at(p, point) (ti.func, for the fluid);
+    dem_stage(n_sub, h) / dem_substep(h) (ti.funcs for fused kernels); snapshot(), set_state(...),
+    momentum(), check().
+    """
+
+    def __init__(
+        self,
+        x,
+        y,
+        diameter,
+        density,
+        fixed=None,
+        vx=None,
+        vy=None,
+        omega=None,
+        *,
+        nx: int,
+        ny: int,
+        walls,
+        fluid_density: float = 1.0,
+        gravity: tuple[float, float] = (0.0, 0.0),
+        contact: ContactParams | None = None,
+        schedule: str = "auto",
+    ):
+        runtime.precision()  # fails clearly if Taichi is not initialised
+        x = _array("x", x, None)
+        n = len(x)
+        if n < 1:
+            raise ConfigError("particle x is empty: a ParticleSystem needs at least one disc")
+        y = _array("y", y, n)
+        diameter = _array("diameter", diameter, n)
+        density = _array("density", density, n)
+        if fixed is None:
+            fixed = np.zeros(n, dtype=bool)
+        else:
+            fixed = np.broadcast_to(np.asarray(fixed, dtype=bool), (n,)).copy()
+        vx, vy, omega = _array("vx", vx, n, 0.0), _array("vy", vy, n, 0.0), _array("omega", omega, n, 0.0)
+        for name, a in (("diameter", diameter), ("density", density)):
+            if not np.all(a > 0.0):
+                k = int(np.flatnonzero(~(a > 0.0))[0])
+                raise ConfigError(f"particle {name}[{k}] = {a[k]} must be > 0 (lattice units)")
+        moving_fixed = fixed & ((vx != 0.0) | (vy != 0.0) | (omega != 0.0))
+        if moving_fixed.any():
+            k = int(np.flatnonzero(moving_fixed)[0])
+            raise ConfigError(f"particle {k} is fixed but has a velocity; set vx, vy, omega to 0 for fixed grains")
+        if not float(fluid_density) >= 0.0:
+            raise ConfigError(f"fluid_density={fluid_density} must be >= 0")
+        gravity = tuple(float(g) for g in gravity)
+        if len(gravity) != 2 or not all(math.isfinite(g) for g in gravity):
+            raise ConfigError(f"gravity={gravity} must be two finite numbers (g_x, g_y) in lattice units")
+        if int(nx) != nx or int(ny) != ny or int(nx) < 3 or int(ny) < 3:
+            raise ConfigError(f"grid nx={nx}, ny={ny} must be integers >= 3")
+        if schedule not in ("auto", "serial", "parallel"):
+            raise ConfigError(f"schedule={schedule!r} is unknown; use auto, serial or parallel")
+
+        self.n = n
+        self.nx, self.ny = int(nx), int(ny)
+        self.walls = _face_names(walls)
+        self.periodic_x = "left" not in self.walls
+        self.periodic_y = "bottom" not in self.walls
+        self.fluid_density = float(fluid_density)
+        self.gravity = gravity
+        radius = 0.5 * diameter
+
+        # positions: wrap periodic axes, keep discs inside wall planes
+        x = x.copy()
+        y = y.copy()
+        for axis, (coord, length, periodic, lo, hi) in enumerate(
+            ((x, self.nx, self.periodic_x, "left", "right"), (y, self.ny, self.periodic_y, "bottom", "top"))
+        ):
+            name = "xy"[axis]
+            if periodic:
+                if 2.0 * diameter.max() >= length:
+                    raise ConfigError(
+                        f"periodic length n{name}={length} must exceed twice the largest diameter {diameter.max():g}; "
+                        f"enlarge n{name} or make that axis walls"
+                    )
+                coord -= length * np.floor(coord / length)
+                coord[coord >= length] -= length
+            else:
+                tol = 1e-9 * radius
+                for k in range(n):
+                    if coord[k] - radius[k] < -tol[k]:
+                        raise ConfigError(
+                            f"particle {k}: {name}={coord[k]:g} with radius {radius[k]:g} crosses the {lo} wall at "
+                            f"{name}=0; set {name} >= {radius[k]:g}"
+                        )
+                    if coord[k] + radius[k] > length - 1.0 + tol[k]:
+                        raise ConfigError(
+                            f"particle {k}: {name}={coord[k]:g} with radius {radius[k]:g} crosses the {hi} wall at "
+                            f"{name}={length - 1}; set {name} <= {length - 1.0 - radius[k]:g}"
+                        )
+        pi_, pj_, overlap = all_pairs(
+            x, y, radius, fixed, self.nx if self.periodic_x else None, self.ny if self.periodic_y else None
+        )
+        bad = overlap > 1e-9 * np.minimum(radius[pi_], radius[pj_])
+        if bad.any():
+            k = int(np.flatnonzero(bad)[0])
+            a, b = int(pi_[k]), int(pj_[k])
+            raise ConfigError(
+                f"initial discs overlap: particles {a} and {b} overlap by {overlap[k]:.4g} "
+                f"({int(bad.sum())} overlapping pair(s) in all); move them apart (only fixed grains may overlap)"
+            )
+
+        area = np.pi * diameter**2 / 4.0
+        mass = density * area
+        inertia = mass * diameter**2 / 8.0
+        self.pos_np = np.stack([x, y], axis=1)
+        self.diameter_np = diameter
+        self.mass_np = mass
+        self.fixed_np = fixed
+        mobile = np.flatnonzero(~fixed).astype(np.int32)
+        self.n_mobile = len(mobile)
+        body = (density - self.fluid_density)[:, None] * area[:, None] * np.asarray(gravity)[None, :]
+        body[fixed] = 0.0
+        self.has_body_force = bool(np.any(body != 0.0))
+
+        if schedule == "auto":
+            schedule = "serial" if ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64) else "parallel"
+        self.schedule = schedule
+        self.serial = schedule == "serial"
+
+        # fields
+        self.pos = ti.Vector.field(2, float, shape=n)
+        self.vel = ti.Vector.field(2, float, shape=n)
+        self.angle = ti.field(float, shape=n)
+        self.omega = ti.field(float, shape=n)
+        self.radius = ti.field(float, shape=n)
+        self.mass = ti.field(float, shape=n)
+        self.inertia = ti.field(float, shape=n)
+        self.inv_mass = ti.field(float, shape=n)
+        self.inv_inertia = ti.field(float, shape=n)
+        self.fixed = ti.field(ti.i32, shape=n)
+        self.f_hydro = ti.Vector.field(2, float, shape=n)
+        self.t_hydro = ti.field(float, shape=n)
+        self.f_contact = ti.Vector.field(2, float, shape=n)
+        self.t_contact = ti.field(float, shape=n)
+        self.f_body = ti.Vector.field(2, float, shape=n)
+        self.acc_prev = ti.Vector.field(2, float, shape=n)  # acceleration of the last sub-step
+        self.alpha_prev = ti.field(float, shape=n)  # angular acceleration of the last sub-step
+        self.mobile_ids = ti.field(ti.i32, shape=max(self.n_mobile, 1))
+
+        # one kernel fills everything (each from_numpy/fill would compile a kernel of its own)
+        inv_mass = np.where(fixed, 0.0, 1.0 / mass)
+        inv_inertia = np.where(fixed, 0.0, 1.0 / inertia)
+        props = np.stack([radius, mass, inertia, inv_mass, inv_inertia, body[:, 0], body[:, 1]], axis=1)
+        mobile_ids = mobile if self.n_mobile else np.zeros(1, np.int32)
+        self._load_static(props.astype(runtime.numpy_float()), fixed.astype(np.int32), mobile_ids)
+        self.set_state(x=x, y=y, vx=vx, vy=vy, omega=omega, angle=np.zeros(n))
+
+        self.contact_params = contact if contact is not None else ContactParams()
+        self.dem = DEM(self, self.contact_params)
+        self.n_substeps = self.dem.n_substeps
+        self.dt_dem = self.dem.dt
+        self.steps_done = 0
+
+    # ------------------------------------------------------------------ geometry
+    @ti.func
+    def min_image(self, d: tm.vec2) -> tm.vec2:
+        """The shortest periodic image of a separation vector."""
+        r = d
+        if ti.static(self.periodic_x):
+            if r[0] > ti.static(0.5 * self.nx):
+                r[0] -= self.nx
+            elif r[0] < ti.static(-0.5 * self.nx):
+                r[0] += self.nx
+        if ti.static(self.periodic_y):
+            if r[1] > ti.static(0.5 * self.ny):
+                r[1] -= self.ny
+            elif r[1] < ti.static(-0.5 * self.ny):
+                r[1] += self.ny
+        return r
+
+    @ti.func
+    def wrap(self, p: tm.vec2) -> tm.vec2:
+        """A position brought back into [0, n) along periodic axes."""
+        q = p
+        if ti.static(self.periodic_x):
+            if q[0] < 0.0:
+                q[0] += self.nx
+            if q[0] >= self.nx:
+                q[0] -= self.nx
+        if ti.static(self.periodic_y):
+            if q[1] < 0.0:
+                q[1] += self.ny
+            if q[1] >= self.ny:
+                q[1] -= self.ny
+        return q
+
+    @ti.func
+    def velocity_at(self, p: int, point: tm.vec2) -> tm.vec2:
+        """Rigid-body velocity of disc p at a point (METHOD.md eq. 8):
+        (u_x - Omega (y - y_s), u_y + Omega (x - x_s)), with the minimum-image r = point - centre.
+
+        Zero for fixed grains and for p < 0 (a static solid node has no owner).
+        """
+        u = tm.vec2(0.0)
+        if p >= 0:  # noqa: SIM102 (Taichi's `and` does not short-circuit: fixed[-1] must not be read)
+            if self.fixed[p] == 0:
+                r = self.min_image(point - self.pos[p])
+                v = self.vel[p]
+                w = self.omega[p]
+                u = tm.vec2(v[0] - w * r[1], v[1] + w * r[0])
+        return u
+
+    # ------------------------------------------------------------------ step
+    @ti.func
+    def integrate(self, i: int, h: float):
+        """Semi-implicit Euler for mobile disc i over h (see the module docstring); keeps the
+        accelerations applied, for :meth:`point_velocities`."""
+        f = self.f_contact[i] + self.f_hydro[i]
+        if ti.static(self.has_body_force):
+            f += self.f_body[i]
+        a = f * self.inv_mass[i]
+        v = self.vel[i] + a * h
+        self.vel[i] = v
+        self.acc_prev[i] = a
+        self.pos[i] = self.wrap(self.pos[i] + v * h)
+        alpha = (self.t_contact[i] + self.t_hydro[i]) * self.inv_inertia[i]
+        w = self.omega[i] + alpha * h
+        self.omega[i] = w
+        self.alpha_prev[i] = alpha
+        self.angle[i] += w * h
+
+    @ti.func
+    def point_velocities(self, p: int, lever_perp: tm.vec2, h: float):
+        """Velocity of a point of disc p, u + Omega lever_perp (lever_perp = z x r), both as stored
+        and synchronised with the positions: (u + h/2 a_prev) + (Omega + h/2 alpha_prev) lever_perp.
+
+        The stored velocity is the one the last drift used (a half step behind the positions in
+        the leapfrog reading); the synchronised one is a second-order estimate at the positions'
+        time and feeds the dashpots.
+        """
+        v = self.vel[p] + self.omega[p] * lever_perp
+        omega_sync = self.omega[p] + 0.5 * h * self.alpha_prev[p]
+        v_sync = (self.vel[p] + 0.5 * h * self.acc_prev[p]) + omega_sync * lever_perp
+        return v, v_sync
+
+    @ti.func
+    def dem_stage(self, n_sub: int, h: float):
+        """Serial schedule: the DEM advance of one fluid step, n_sub sub-steps of length h, each
+        contact forces then integration, in one serial loop (one thread).
+
+        The bins are rebuilt at the start and whenever a disc has moved skin/2. Call it at the
+        top level of a kernel (it can be fused with other stages of a fluid step).
+        """
+        self.dem.rebuild[None] = 1
+        ti.loop_config(serialize=True)
+        for _ in range(n_sub):
+            if self.dem.rebuild[None] != 0:
+                self.dem.clear_cells()
+                self.dem.bin_mobile()
+                self.dem.rebuild[None] = 0
+            for k in range(self.n_mobile):
+                self.dem.contact_forces(self.mobile_ids[k], h)
+            for k in range(self.n_mobile):
+                i = self.mobile_ids[k]
+                self.integrate(i, h)
+                self.dem.note_moved(i)
+
+    @ti.func
+    def dem_substep(self, h: float):
+        """Parallel schedule: one sub-step as parallel loops over cells and discs (re-binning every
+        sub-step, so no skin test). Call it at the top level of a kernel, once per sub-step."""
+        self.dem.clear_cells()
+        self.dem.bin_mobile()
+        for k in range(self.n_mobile):
+            self.dem.contact_forces(self.mobile_ids[k], h)
+        for k in range(self.n_mobile):
+            self.integrate(self.mobile_ids[k], h)
+
+    @ti.kernel
+    def _advance(self, n_sub: int, h: float):
+        self.dem_stage(n_sub, h)
+
+    @ti.kernel
+    def _substep(self, h: float):
+        self.dem_substep(h)
+
+    def substeps_for(self, dt: float) -> int:
+        """Number of sub-steps that ``advance(dt)`` takes: n_substeps for dt = 1, ceil(dt / dt_dem) otherwise."""
+        if dt == 1.0:
+            return self.n_substeps
+        return max(1, math.ceil(dt / self.dt_dem - 1e-9))
+
+    def advance(self, dt: float = 1.0) -> None:
+        """Advance the discs by dt (lattice time; 1 = one fluid step) in DEM sub-steps.
+
+        Uses the f_hydro, t_hydro currently stored. Serial schedule: one kernel launch; parallel
+        schedule: one launch per sub-step.
+        """
+        self.steps_done += 1
+        if self.n_mobile == 0:
+            return
+        n_sub = self.substeps_for(dt)
+        h = dt / n_sub
+        if self.serial:
+            self._advance(n_sub, h)
+        else:
+            for _ in range(n_sub):
+                self._substep(h)
+
+    # ------------------------------------------------------------------ state in and out
+    @ti.kernel
+    def _load_static(self, props: ti.types.ndarray(), fixed: ti.types.ndarray(), mobile: ti.types.ndarray()):
+        for i in range(self.n):
+            self.radius[i] = props[i, 0]
+            self.mass[i] = props[i, 1]
+            self.inertia[i] = props[i, 2]
+            self.inv_mass[i] = props[i, 3]
+            self.inv_inertia[i] = props[i, 4]
+            self.f_body[i] = tm.vec2(props[i, 5], props[i, 6])
+            self.fixed[i] = fixed[i]
+        for k in range(mobile.shape[0]):
+            self.mobile_ids[k] = mobile[k]
+
+    @ti.kernel
+    def _load_state(self, state: ti.types.ndarray()):
+        for i in range(self.n):
+            self.pos[i] = tm.vec2(state[i, 0], state[i, 1])
+            self.vel[i] = tm.vec2(state[i, 2], state[i, 3])
+            self.omega[i] = state[i, 4]
+            self.angle[i] = state[i, 5]
+
+    @ti.kernel
+    def _export(self, out: ti.types.ndarray()):
+        for i in range(self.n):
+            p, v = self.pos[i], self.vel[i]
+            f = self.f_hydro[i] + self.f_contact[i]
+            out[i, 0], out[i, 1], out[i, 2] = p[0], p[1], self.angle[i]
+            out[i, 3], out[i, 4], out[i, 5] = v[0], v[1], self.omega[i]
+            out[i, 6], out[i, 7], out[i, 8] = f[0], f[1], self.t_hydro[i] + self.t_contact[i]
+
+    def set_state(self, **arrays) -> None:
+        """Overwrite some of x, y, vx, vy, omega, angle (NumPy arrays of n values) between steps.
+
+        Positions are not re-validated (the caller keeps discs apart and inside the walls) but are
+        wrapped along periodic axes; fixed grains keep zero velocity.
+        """
+        names = ("x", "y", "vx", "vy", "omega", "angle")
+        unknown = set(arrays) - set(names)
+        if unknown:
+            raise ConfigError(f"set_state: unknown {sorted(unknown)}; use {', '.join(names)}")
+        current = self.snapshot() if len(set(arrays) & set(names)) < len(names) else {}
+        cols = []
+        for name in names:
+            a = arrays.get(name)
+            a = current[name] if a is None else np.broadcast_to(np.asarray(a, dtype=np.float64), (self.n,)).copy()
+            if name in ("vx", "vy", "omega"):
+                a = np.where(self.fixed_np, 0.0, a)
+            cols.append(a)
+        for axis, length, periodic in ((0, self.nx, self.periodic_x), (1, self.ny, self.periodic_y)):
+            if periodic:
+                c = cols[axis] - length * np.floor(cols[axis] / length)
+                c[c >= length] -= length
+                cols[axis] = c
+        self._load_state(np.ascontiguousarray(np.stack(cols, axis=1), dtype=runtime.numpy_float()))
+
+    def snapshot(self) -> dict:
+        """NumPy copies (float64) of x, y, angle, vx, vy, omega, fx, fy, torque, diameter, fixed.
+
+        fx, fy, torque = hydrodynamic (as stored) + contact force of the last DEM sub-step;
+        gravity and buoyancy are not included. One kernel launch.
+        """
+        out = np.zeros((self.n, 9), dtype=runtime.numpy_float())
+        self._export(out)
+        out = out.astype(np.float64)
+        keys = ("x", "y", "angle", "vx", "vy", "omega", "fx", "fy", "torque")
+        snap = {k: out[:, c].copy() for c, k in enumerate(keys)}
+        snap["diameter"] = self.diameter_np.copy()
+        snap["fixed"] = self.fixed_np.copy()
+        return snap
+
+    def check(self) -> None:
+        """Raise if a capacity was exceeded since the start (contact slots or grid cells)."""
+        flags = int(self.dem.overflow[None])
+        if flags & 2:
+            raise ConfigError(
+                f"a disc had more than max_contacts={self.dem.max_contacts} contacts (histories were lost); "
+                "raise ContactParams.max_contacts"
+            )
+        if flags & 1:
+            raise ConfigError(
+                f"a grid cell held more than cell_capacity={self.dem.cell_capacity} discs; "
+                "raise ContactParams.cell_capacity (or look for a collapsed, overlapping packing)"
+            )
+
+    def momentum(self) -> tuple[np.ndarray, float]:
+        """Total linear momentum (P_x, P_y) and angular momentum about the origin of the mobile discs
+        (sum M x cross v + I Omega), float64; positions as stored (wrapped)."""
+        s = self.snapshot()
+        m = np.where(self.fixed_np, 0.0, self.mass_np)
+        inertia = np.where(self.fixed_np, 0.0, self.mass_np * self.diameter_np**2 / 8.0)
+        p = np.array([np.sum(m * s["vx"]), np.sum(m * s["vy"])])
+        ang = float(np.sum(m * (s["x"] * s["vy"] - s["y"] * s["vx"]) + inertia * s["omega"]))
+        return p, ang
