@@ -1,0 +1,118 @@
+"""Invariants: total mass and momentum.
+
+A fully periodic box has no boundary: BGK collision conserves mass and momentum exactly and
+streaming only moves populations, so both are conserved to round-off (with a body force F per
+node the momentum grows by exactly N F per step, Guo et al. 2002). A closed box of Inamuro walls
+is not conservative: the wet-node closure fixes each wall node's momentum but leaves its density
+free, and the corner nodes exchange mass with the outside (see the report); there the test pins
+the measured drift.
+"""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import taichi as ti
+
+from taichi_lbmdem import equilibrium, runtime
+from taichi_lbmdem.lattice import C
+from taichi_lbmdem.scene import Scene
+from taichi_lbmdem.simulation import Simulation
+
+ROOT = Path(__file__).resolve().parents[1]
+CLOSED_BOX = str(ROOT / "tests" / "scenes" / "closed_box.py")
+
+
+def node_fp() -> int:
+    """Bits the per-node arithmetic really uses: fp64 needs both the session and vec9 in f64
+    (equilibrium.vec9 is f32 in every session today; test_lattice pins that bug)."""
+    return 64 if runtime.precision() == 64 and equilibrium.vec9.dtype == ti.f64 else 32
+
+
+def total_momentum(sim: Simulation) -> np.ndarray:
+    """sum_x sum_i f_i c_i over all nodes, in float64 (populations as stored: post-collision)."""
+    return np.einsum("ixy,ia->a", sim.state.populations(), C.astype(np.float64))
+
+
+def periodic_box(force=(0.0, 0.0)) -> Simulation:
+    """A 12 x 10 fully periodic box from a random smooth-ish state (rho = 1 +- 1 %, |u| ~ 0.03)."""
+    nx, ny = 12, 10
+    rng = np.random.default_rng(7)
+    scene = Scene("periodic_box", nx, ny, tau=0.6, body_force=force)
+    scene.set_initial(1.0 + 0.01 * rng.standard_normal((nx, ny)), 0.03 * rng.standard_normal((nx, ny, 2)))
+    return Simulation(scene)
+
+
+def test_periodic_box_conserves_mass_and_momentum():
+    # Reference: exact conservation (no boundaries, no force). 2000 steps.
+    # Tolerance: |dM|/M and |dP|/M < 1e-13 with fp64 nodes (round-off), 1e-6 with f32 nodes.
+    # Measured dM/M, dP/M: 2.4e-16, 4.5e-16 (fp64 nodes, with the vec9 fix); 2.6e-9, 9.2e-10 (f32
+    # node arithmetic on fp64 storage, the fp64 session today); -2.3e-8, 8.2e-8 (fp32 session).
+    sim = periodic_box()
+    m0, p0, ke0 = sim.mass(), total_momentum(sim), sim.kinetic_energy()
+    assert np.abs(p0).max() > 1e-2, "the initial state must carry momentum for the test to mean anything"
+    sim.advance(2000)
+    m1, p1 = sim.mass(), total_momentum(sim)
+    tol = 1e-13 if node_fp() == 64 else 1e-6
+    assert abs(m1 - m0) / m0 < tol, f"mass drift {(m1 - m0) / m0:.3g}"
+    assert np.abs(p1 - p0).max() / m0 < tol, f"momentum drift {(p1 - p0) / m0}"
+    # the flow did evolve (the test is not vacuous): the kinetic energy decayed by viscosity
+    assert sim.kinetic_energy() < 0.1 * ke0
+
+
+def test_periodic_box_momentum_grows_by_the_body_force():
+    # Reference: Guo forcing adds exactly F per node and step to sum f c (test_lattice checks it
+    # per node); in a periodic box P(t) = P(0) + t N F and the mass is unchanged. 1000 steps.
+    # Tolerance on |gain - t N F| / |t N F|: 1e-12 with fp64 nodes; 1e-5 with f32 node arithmetic
+    # on fp64 storage; 1e-4 in an fp32 session (F per step is ~1e-3 of a population's ulp budget:
+    # measured 9.6e-6 at this F in fp32, 4.2e-8 with f32 nodes on fp64 storage). Mass as above.
+    force = np.array([2e-5, -1e-5])
+    sim = periodic_box(tuple(force))
+    m0, p0 = sim.mass(), total_momentum(sim)
+    steps, nodes = 1000, sim.nx * sim.ny
+    sim.advance(steps)
+    gain = total_momentum(sim) - p0
+    expected = steps * nodes * force
+    rel = 1e-12 if node_fp() == 64 else (1e-5 if runtime.precision() == 64 else 1e-4)
+    np.testing.assert_allclose(gain, expected, rtol=0, atol=rel * np.abs(expected).max())
+    assert abs(sim.mass() - m0) / m0 < (1e-13 if node_fp() == 64 else 1e-6)
+
+
+def run_closed_box(fp: int, out: Path) -> subprocess.Popen:
+    cmd = [sys.executable, "-m", "taichi_lbmdem", CLOSED_BOX, "--fp", str(fp), "--threads", "1", "--quiet",
+           "--no-video", "--out", str(out)]
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def read_mass(out: Path) -> tuple[np.ndarray, np.ndarray, dict]:
+    with open(out / "timeseries.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    steps = np.array([int(r["step"]) for r in rows])
+    mass = np.array([float(r["mass"]) for r in rows])
+    return steps, mass, json.loads((out / "summary.json").read_text())
+
+
+def test_closed_lid_driven_box_mass_drift(tmp_path):
+    # tests/scenes/closed_box.py: 33 x 33 nodes, four Inamuro walls, lid at U = 0.05, tau = 0.8,
+    # 10,000 steps, run through the CLI in fp64 and in fp32 (two processes, in parallel).
+    # The Inamuro walls do not conserve mass here. Measured relative drift over 10,000 steps:
+    # +2.0576e-3 (fp64), +2.0580e-3 (fp32): the drift is the boundary scheme's, not round-off.
+    # Tolerances: |drift| < 6e-3 (3x the measured) in both; fp32 - fp64 < 2e-6 (measured 4.7e-7),
+    # i.e. single precision adds only round-off.
+    runs = {fp: (tmp_path / f"fp{fp}") for fp in (64, 32)}
+    procs = {fp: run_closed_box(fp, out) for fp, out in runs.items()}
+    drift = {}
+    for fp, proc in procs.items():
+        _, err = proc.communicate(timeout=300)
+        assert proc.returncode == 0, err
+        steps, mass, summary = read_mass(runs[fp])
+        assert summary["status"] == "ok" and summary["fp"] == fp, summary
+        assert steps[0] == 0 and steps[-1] == 10000
+        assert mass[0] == 33 * 33  # starts at rest, rho = 1
+        drift[fp] = (mass[-1] - mass[0]) / mass[0]
+    assert abs(drift[64]) < 6e-3, f"fp64 mass drift {drift[64]:.4g} over 10,000 steps"
+    assert abs(drift[32]) < 6e-3, f"fp32 mass drift {drift[32]:.4g} over 10,000 steps"
+    assert abs(drift[32] - drift[64]) < 2e-6, f"fp32 adds {drift[32] - drift[64]:.3g} to the drift"
