@@ -116,18 +116,21 @@ def inamuro_closure(g: vec9, unknown: vec9, u_wall: tm.vec2, g_here: vec9) -> ve
     # d(s) = r - h(s). With r = A u_w - B written in deviations: A = A_g + W_K, B = B_g + (Wc)_K,
     # and (Wc)_K = -(Wc)_U, one finds d = (1 + A_g) u_w - B_g - sum_U w_i (P_i - 1)(c_i - u_w).
     base = (1.0 + a_g) * u_wall - b_g
+    # Newton on cross(h(s), d(s)) = 0 (its slope is cross(h', h + d)); one call site, so that
+    # the residual is compiled once: the last pass only evaluates h and d at the final s.
+    solve_slip = count >= 2.5 and tn > 0
     s = 0.0
-    if count >= 2.5 and tn > 0:
-        for _ in range(3):
-            h, dh, d = _slip_residual(unknown, u_wall, u_wall + s * tangent, tangent, base)
-            residual = cross2(h, d)
+    h = tm.vec2(0.0)
+    d = tm.vec2(0.0)
+    for iteration in range(4):
+        h, dh, d = _slip_residual(unknown, u_wall, u_wall + s * tangent, tangent, base)
+        if iteration < 3 and solve_slip:
             slope = cross2(dh, h + d)
             if ti.abs(slope) > 1e-12:
-                s -= residual / slope
-        if not (ti.abs(s) < 0.3):  # also catches NaN
-            s = 0.0
+                s -= cross2(h, d) / slope
+            if iteration == 2 and not (ti.abs(s) < 0.3):  # no admissible slip (also catches NaN)
+                s = 0.0
     v = u_wall + s * tangent
-    h, dh, d = _slip_residual(unknown, u_wall, v, tangent, base)
     hh = h.dot(h)
     rho_dev = 0.0  # rho' - 1 = h.(r - h) / h.h
     if hh > 0:

@@ -33,6 +33,13 @@ from .errors import ConfigError
 from .lattice import CX, CY, Q
 
 
+# A disc covers the nodes within R + 1/2 of its centre. Its wall nodes, the outer layer of those,
+# then lie between about R - 1/2 and R + 1/2, centred on the true surface; with the nodes
+# within R alone the no-slip surface sits about half a node inside the disc (measured: the
+# settling speed of a confined disc 16% above Faxen's at R = 5, against 3% with the offset).
+WALL_LAYER_OFFSET = 0.5
+
+
 class CouplingKind(str, enum.Enum):
     SURFACE_STRESS = "surface_stress"
 
@@ -90,7 +97,7 @@ class Coupling:
         self.measured = index_field(measured)
         radii = particles.radius.to_numpy()[mobile] if len(mobile) else np.zeros(1)
         # half-width of the box a disc can touch in one step: its radius, one node of motion, the wall layer
-        self.half_box = int(math.ceil(float(radii.max()))) + 2
+        self.half_box = int(math.ceil(float(radii.max()) + WALL_LAYER_OFFSET)) + 2
         self.box = 2 * self.half_box + 1
         self.nx, self.ny = fluid.nx, fluid.ny
         self.periodic_x, self.periodic_y = fluid.periodic_x, fluid.periodic_y
@@ -139,10 +146,11 @@ class Coupling:
             x, y, valid = self.box_node(p, a, b)
             if valid and self.static_type[x, y] == NodeType.FLUID:
                 r = self.offset_from(p, x, y)
-                if r.dot(r) <= self.particles.radius[p] ** 2:
-                    self.fluid.node_type[x, y] = NodeType.SOLID
+                if r.dot(r) <= (self.particles.radius[p] + WALL_LAYER_OFFSET) ** 2:
+                    self.fluid.node_type[x, y] = ti.cast(NodeType.SOLID, ti.u8)
                     self.fluid.owner[x, y] = p
-        for m, a, b in ti.ndrange(self.n_mobile, self.box, self.box):  # the surface layer
+        self.fluid.n_surface[None] = 0
+        for m, a, b in ti.ndrange(self.n_mobile, self.box, self.box):  # the surface layer, listed
             p = self.mobile[m]
             x, y, valid = self.box_node(p, a, b)
             if valid and self.fluid.owner[x, y] == p and self.fluid.node_type[x, y] == NodeType.SOLID:
@@ -152,7 +160,10 @@ class Coupling:
                     if self.fluid.node_type[nx_, ny_] == NodeType.FLUID:
                         exposed = True
                 if exposed:
-                    self.fluid.node_type[x, y] = NodeType.BOUNDARY
+                    self.fluid.node_type[x, y] = ti.cast(NodeType.BOUNDARY, ti.u8)
+                    slot = ti.atomic_add(self.fluid.n_surface[None], 1)
+                    if slot < self.fluid.surface_capacity:
+                        self.fluid.surface_nodes[slot] = ti.Vector([x, y])
 
     @ti.func
     def wrap(self, x: int, y: int):
@@ -161,15 +172,6 @@ class Coupling:
         if ti.static(self.periodic_y):
             y = (y + self.ny) % self.ny
         return x, y
-
-    @ti.func
-    def close_surfaces(self, f: ti.template(), b_in: int, drho: ti.template(), vel: ti.template(), pi: ti.template()):
-        """Inamuro closure on every mobile disc's wall nodes, at the local rigid velocity."""
-        for m, a, b in ti.ndrange(self.n_mobile, self.box, self.box):
-            p = self.mobile[m]
-            x, y, valid = self.box_node(p, a, b)
-            if valid and self.fluid.node_type[x, y] == NodeType.BOUNDARY and self.fluid.owner[x, y] == p:
-                self.fluid.update_node(f, b_in, x, y, drho, vel, pi)
 
     # ---------------------------------------------------------------- surface stress
     @ti.func
@@ -229,10 +231,9 @@ class Coupling:
     # ---------------------------------------------------------------- the coupled step
     @ti.kernel
     def _fluid_step(self, f: ti.template(), parity: int, drho: ti.template(), vel: ti.template(), pi: ti.template()):
-        self.reconstruct()  # 1. node types from the discs' positions
-        self.fluid.stream_collide_interior(f, parity, drho, vel, pi)  # 2. LBM: interior,
-        self.fluid.update_special_nodes(f, parity, drho, vel, pi)  # domain edges and static walls,
-        self.close_surfaces(f, parity, drho, vel, pi)  # and the moving disc surfaces
+        self.reconstruct()  # 1. node types from the discs' positions, and their wall-node list
+        self.fluid.n_surface[None] = ti.min(self.fluid.n_surface[None], self.fluid.surface_capacity)
+        self.fluid.fluid_stages(f, parity, drho, vel, pi)  # 2. LBM, discs' wall nodes at u_sl
         self.surface_stress(drho, vel, pi)  # 3. hydrodynamic force and torque
 
     def step(self, state) -> None:

@@ -113,6 +113,21 @@ def classify_solid(mask: np.ndarray) -> np.ndarray:
     return types
 
 
+def estimate_normals(mask: np.ndarray, types: np.ndarray) -> np.ndarray:
+    """Outward normals at the wall nodes of a mask: sum_i w_i c_i over the non-solid neighbours."""
+    nx, ny = mask.shape
+    padded = np.pad(mask, 1, constant_values=True)
+    normal = np.zeros((nx, ny, 2))
+    for cx, cy, w in zip(CX, CY, WEIGHTS):
+        open_side = ~padded[1 + cx : 1 + cx + nx, 1 + cy : 1 + cy + ny]
+        normal[..., 0] += w * cx * open_side
+        normal[..., 1] += w * cy * open_side
+    length = np.linalg.norm(normal, axis=-1, keepdims=True)
+    normal = np.where(length > 0, normal / np.where(length > 0, length, 1.0), 0.0)
+    normal[types != NodeType.BOUNDARY] = 0.0
+    return normal
+
+
 def check_solid_thickness(types: np.ndarray, what: str) -> None:
     """Every wall node needs a solid neighbour, or the wall has no inside to close against."""
     nx, ny = types.shape
@@ -168,12 +183,15 @@ class FluidModel:
     position)`` giving the rigid velocity of solid ``owner`` at a point. With it, the step
     records the pre-collision moments every step (for surface-stress integration), and
     ``step`` leaves the particle surface nodes to the coupling (see coupling.py).
-    static_solids: optional (mask, owner) arrays (nx, ny) of fixed grains, classified once.
+    static_solids: optional (mask, owner[, normal]) arrays (nx, ny[, 2]) of fixed grains,
+    classified once; normal is the exact outward normal where known (discs).
+    surface_capacity: room for the moving solids' wall nodes listed each step.
     record_moments: write the pre-collision moments (rho, u, Pi) every step, as the
     surface-stress integration needs (on by default with moving solids).
     """
 
-    def __init__(self, cfg: FluidConfig, solids=None, static_solids=None, record_moments: bool | None = None):
+    def __init__(self, cfg: FluidConfig, solids=None, static_solids=None, record_moments: bool | None = None,
+                 surface_capacity: int = 0):
         cfg.validate()
         self.cfg = cfg
         self.nx, self.ny = int(cfg.nx), int(cfg.ny)
@@ -195,11 +213,19 @@ class FluidModel:
         if cfg.obstacle is not None:
             mask |= np.asarray(cfg.obstacle, dtype=bool)
         if static_solids is not None:
-            grain_mask, grain_owner = static_solids
+            grain_mask, grain_owner = static_solids[0], static_solids[1]
             mask |= grain_mask
             owner = np.where(grain_mask, grain_owner, owner).astype(np.int32)
         types = classify_solid(mask)
         check_solid_thickness(types, "the obstacle mask")
+        normal = estimate_normals(mask, types)
+        if static_solids is not None and len(static_solids) > 2:
+            exact = static_solids[2]
+            normal = np.where(grain_mask[..., None], exact, normal)
+        self.static_normal = ti.Vector.field(2, float, shape=(self.nx, self.ny))
+        self.static_normal.from_numpy(normal.astype(runtime.numpy_float()))
+        self.static_type_field = ti.field(ti.u8, shape=(self.nx, self.ny))
+        self.static_type_field.from_numpy(types)
         self.static_types = types
         self.static_owner = owner
         self.has_solids = bool(mask.any()) or self.moving_solids
@@ -211,6 +237,12 @@ class FluidModel:
         self.n_special = len(nodes)
         self.special_nodes = ti.Vector.field(2, ti.i32, shape=max(self.n_special, 1))
         self.special_nodes.from_numpy(nodes if len(nodes) else np.zeros((1, 2), np.int32))
+        # wall nodes of moving solids, filled each step by the coupling's reconstruction
+        self.surface_nodes = ti.Vector.field(2, ti.i32, shape=max(int(surface_capacity), 1))
+        self.n_surface = ti.field(ti.i32, shape=())
+        self.surface_capacity = int(surface_capacity)
+        self.image_drho = ti.field(float, shape=(2, self.ny))
+        self.image_velocity = ti.Vector.field(2, float, shape=(2, self.ny))
 
     # ------------------------------------------------------------------ state
     def make_state(self, rho: np.ndarray | float = 1.0, velocity: np.ndarray | None = None) -> FluidState:
@@ -233,6 +265,12 @@ class FluidModel:
 
     @ti.kernel
     def _step(self, f: ti.template(), parity: int, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+        self.fluid_stages(f, parity, drho, vel, pi)
+
+    @ti.func
+    def fluid_stages(self, f: ti.template(), parity: int, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+        """The LBM step as loops of one kernel: images for the pressure jump, interior, special nodes."""
+        self.periodic_images(f, parity)
         self.stream_collide_interior(f, parity, drho, vel, pi)
         self.update_special_nodes(f, parity, drho, vel, pi)
 
@@ -271,7 +309,20 @@ class FluidModel:
                 self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
 
     @ti.func
-    def ghost_shift(self, f: ti.template(), b: int, i: ti.template(), sx: int, sy: int, jump: float) -> float:
+    def periodic_images(self, f: ti.template(), b: int):
+        """Moments of the first and last columns, the periodic images the pressure ghosts copy."""
+        if ti.static(self.with_pressure_jump):
+            for side, y in ti.ndrange(2, self.ny):
+                x = 0 if side == 0 else self.nx - 1
+                g = vec9(0.0)
+                for k in ti.static(range(Q)):
+                    g[k] = f[b, k, x, y]
+                d = density_deviation(g)
+                self.image_drho[side, y] = d
+                self.image_velocity[side, y] = (momentum(g) - 0.5 * tm.vec2(self.force)) / (1.0 + d)
+
+    @ti.func
+    def ghost_shift(self, i: ti.template(), sx: int, sy: int, jump: float) -> float:
         """Kim & Pitsch (2007) periodic pressure condition, for a population crossing the x period.
 
         The ghost node beyond the inlet (outlet) holds f^eq(rho_in (rho_out), u_image) plus the
@@ -279,11 +330,9 @@ class FluidModel:
         shifted by w_i (rho_ghost - rho_image) P_i(u_image). The ghosts sit N + 1 nodes apart,
         so rho_in - rho_out = 3 dp (N + 1)/N gives the gradient dp/N of a period N.
         """
-        g = vec9(0.0)
-        for k in ti.static(range(Q)):
-            g[k] = f[b, k, sx, sy]
-        drho_image = density_deviation(g)
-        u = (momentum(g) - 0.5 * tm.vec2(self.force)) / (1.0 + drho_image)
+        side = 0 if sx == 0 else 1
+        drho_image = self.image_drho[side, sy]
+        u = self.image_velocity[side, sy]
         cu = CX[i] * u[0] + CY[i] * u[1]
         drho_ghost = jump * ti.static(0.5 * self.delta_rho * (self.nx + 1) / self.nx)
         return (drho_ghost - drho_image) * WEIGHTS[i] * (1.0 + 3.0 * cu + 4.5 * cu * cu - 1.5 * u.dot(u))
@@ -337,7 +386,7 @@ class FluidModel:
                 value = f[b_in, i, sx, sy]
                 if ti.static(self.with_pressure_jump):
                     if jump != 0.0:
-                        value += self.ghost_shift(f, b_in, i, sx, sy, jump)
+                        value += self.ghost_shift(i, sx, sy, jump)
                 g[i] = value
             else:
                 unknown[i] = 1.0
@@ -345,9 +394,17 @@ class FluidModel:
                     from_face = True
         if from_face:
             u_wall = self.face_wall_velocity(x, y)
-        if ti.static(self.moving_solids):
+        if ti.static(self.has_solids):
             if self.node_type[x, y] == NodeType.BOUNDARY:
-                u_wall = self.solids.velocity_at(self.owner[x, y], tm.vec2(x, y))
+                # A wall node on a solid's surface: every population arriving from the solid side
+                # of the surface (c_i . n > 0, n the outward normal) is unknown, as on a flat wall,
+                # also where it comes from another wall node of the staircase.
+                normal = self.surface_normal(x, y)
+                for i in ti.static(range(1, Q)):
+                    if CX[i] * normal[0] + CY[i] * normal[1] > 1e-6:
+                        unknown[i] = 1.0
+                if ti.static(self.moving_solids):
+                    u_wall = self.solids.velocity_at(self.owner[x, y], tm.vec2(x, y))
         if unknown.sum() > 0:
             g_here = vec9(0.0)
             for i in ti.static(range(Q)):
@@ -357,11 +414,31 @@ class FluidModel:
         self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
 
     @ti.func
+    def surface_normal(self, x: int, y: int) -> tm.vec2:
+        """Outward normal of the solid at a wall node: radial for a moving disc, stored for static solids."""
+        n = self.static_normal[x, y]
+        if ti.static(self.moving_solids):
+            p = self.owner[x, y]
+            if p >= 0 and self.static_type_of(x, y) != NodeType.BOUNDARY:
+                n = self.solids.min_image(tm.vec2(x, y) - self.solids.pos[p]).normalized(1e-12)
+        return n
+
+    @ti.func
+    def static_type_of(self, x: int, y: int) -> int:
+        return self.static_type_field[x, y]
+
+    @ti.func
     def update_special_nodes(self, f: ti.template(), b_in: int, drho: ti.template(), vel: ti.template(),
                              pi: ti.template()):
-        """Domain edges and static wall nodes, listed once at set-up."""
-        for n in range(self.n_special):
-            x, y = self.special_nodes[n][0], self.special_nodes[n][1]
+        """Domain edges and static wall nodes (listed once at set-up), then the moving surfaces'
+        wall nodes (listed each step by the coupling): one loop, so the closure is compiled once."""
+        for n in range(self.n_special + self.n_surface[None]):
+            node = ti.Vector([0, 0])
+            if n < self.n_special:
+                node = self.special_nodes[n]
+            else:
+                node = self.surface_nodes[n - self.n_special]
+            x, y = node[0], node[1]
             if self.node_type[x, y] == NodeType.SOLID:
                 for i in ti.static(range(Q)):
                     f[1 - b_in, i, x, y] = 0.0

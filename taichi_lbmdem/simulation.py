@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .boundary import Face
+from .coupling import WALL_LAYER_OFFSET
 from .fluid import FluidModel
 from .lattice import CS2
 from .scene import Scene
@@ -43,12 +46,13 @@ class Simulation:
         )
         grains = np.flatnonzero(spec.fixed)
         mobile = np.flatnonzero(~spec.fixed)
-        mask, owner = disc_mask(self.nx, self.ny, spec.x[grains], spec.y[grains], spec.diameter[grains] / 2,
-                                grains, periodic_x=scene.fluid.periodic(Face.LEFT),
-                                periodic_y=scene.fluid.periodic(Face.BOTTOM))
+        mask, owner, normal = disc_mask(self.nx, self.ny, spec.x[grains], spec.y[grains], spec.diameter[grains] / 2,
+                                        grains, periodic_x=scene.fluid.periodic(Face.LEFT),
+                                        periodic_y=scene.fluid.periodic(Face.BOTTOM))
         measured = np.flatnonzero(~spec.fixed | spec.fixed_forces)
         self.model = FluidModel(scene.fluid, solids=self.particles if len(mobile) else None,
-                                static_solids=(mask, owner), record_moments=len(measured) > 0)
+                                static_solids=(mask, owner, normal), record_moments=len(measured) > 0,
+                                surface_capacity=surface_capacity(spec.diameter[mobile] / 2 + WALL_LAYER_OFFSET))
         if len(measured):
             self.coupling = Coupling(self.model, self.particles, mobile, measured, spec.stress or SurfaceStressConfig())
             self._step = self.coupling.step
@@ -112,10 +116,17 @@ class Simulation:
         return float(self.density()[self.fluid_mask].min())
 
 
+def surface_capacity(radii) -> int:
+    """An upper bound on the number of wall nodes of discs of these radii: the annulus of width
+    1.5 around each circle holds at most 2 pi (R + 1) * 1.5 + 8 nodes."""
+    return int(sum(3.0 * math.pi * (r + 1.0) + 8 for r in radii)) + 16
+
+
 def disc_mask(nx: int, ny: int, x, y, radius, ids, periodic_x: bool, periodic_y: bool):
-    """Nodes with |node - centre| <= R for each disc, and the disc index owning each node."""
+    """Nodes with |node - centre| <= R for each disc, the disc owning each, and the outward normal."""
     mask = np.zeros((nx, ny), dtype=bool)
     owner = np.full((nx, ny), -1, dtype=np.int32)
+    normal = np.zeros((nx, ny, 2))
     gx, gy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
     for cx, cy, r, k in zip(x, y, radius, ids):
         dx = gx - cx
@@ -124,7 +135,10 @@ def disc_mask(nx: int, ny: int, x, y, radius, ids, periodic_x: bool, periodic_y:
             dx -= nx * np.round(dx / nx)
         if periodic_y:
             dy -= ny * np.round(dy / ny)
-        inside = dx * dx + dy * dy <= r * r
+        inside = dx * dx + dy * dy <= (r + WALL_LAYER_OFFSET) ** 2
         mask |= inside
         owner[inside] = k
-    return mask, owner
+        dist = np.sqrt(dx * dx + dy * dy)
+        safe = np.where(dist > 0, dist, 1.0)
+        normal[inside] = np.stack([dx / safe, dy / safe], axis=-1)[inside]
+    return mask, owner, normal

@@ -1,0 +1,152 @@
+"""Coupled fluid-particle validation: surface-stress drag, rotation in shear, settling, mass.
+
+Each test names its reference and tolerance. Runs in fp64 (conftest), lattice units.
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from taichi_lbmdem.coupling import SurfaceStressConfig
+from taichi_lbmdem.errors import ConfigError
+from taichi_lbmdem.scene import Face, Scene, Wall
+from taichi_lbmdem.simulation import Simulation
+
+
+def fixed_disc_drag(n: int, radius: float, dp: float, steps: int, points: int = 400, offset: float = 1.0,
+                    tau: float = 1.0) -> float:
+    """Steady x-force on a fixed disc in a fully periodic box driven by a pressure drop dp."""
+    scene = Scene("drag", n, n, tau, steps=steps, pressure_drop=dp)
+    scene.add_particles([n / 2], [n / 2], [2 * radius], [1.0], fixed=[True], fixed_forces=True,
+                        stress=SurfaceStressConfig(points=points, offset=offset))
+    sim = Simulation(scene)
+    sim.advance(steps)
+    return float(sim.particles.f_hydro.to_numpy()[0, 0])
+
+
+def test_fixed_disc_drag_matches_momentum_balance():
+    """In a periodic array the disc is the only resistance: at steady state its drag equals the
+    pressure drop per period times the cross-section, F = dp * ny (momentum balance of the cell).
+    Measured 0.15 % low at n = 40, R = 6 (N = 400, delta = 1, tau = 0.8); tolerance 1 %."""
+    n, dp = 40, 1e-3
+    assert fixed_disc_drag(n, 6.0, dp, 9000) == pytest.approx(dp * n, rel=0.01)
+
+
+@pytest.mark.slow
+def test_fixed_disc_drag_converges_with_points_and_resolution():
+    """The same drag against N (quadrature points) and the lattice resolution (n, R doubled at
+    fixed solid fraction, dp halved to keep the speed): the balance error must not grow with N and
+    must shrink with resolution. Tolerances: 0.5 % between N = 100 and 400; error at 2x
+    resolution below the error at 1x or 0.5 %, whichever is larger."""
+    n, dp = 40, 1e-3
+    base = fixed_disc_drag(n, 6.0, dp, 9000)
+    coarse_quadrature = fixed_disc_drag(n, 6.0, dp, 9000, points=100)
+    assert coarse_quadrature == pytest.approx(base, rel=0.005)
+    fine = fixed_disc_drag(2 * n, 12.0, dp / 2, 30000)
+    error_base = abs(base / (dp * n) - 1)
+    error_fine = abs(fine / (dp / 2 * 2 * n) - 1)
+    assert error_fine <= max(error_base, 0.005)
+
+
+def test_free_disc_in_shear_rotates_at_half_the_shear_rate():
+    """A neutrally buoyant disc midway between walls moving at -U and +U spins at
+    Omega = -gamma/2, gamma = 2U/H (torque-free disc in simple shear at low Reynolds number;
+    confinement D/H = 1/6 lowers it by ~1 %). Measured 0.986 at Re_p = gamma R^2/nu = 0.05;
+    tolerance 3 %. The disc must not drift from the centre line (symmetry)."""
+    radius, height, velocity = 5.0, 60, 0.01
+    nx, ny = height, height + 1
+    scene = Scene("shear", nx, ny, 1.0, walls={Face.BOTTOM: Wall((-velocity, 0.0)), Face.TOP: Wall((velocity, 0.0))})
+    y = np.arange(ny)
+    u = np.zeros((nx, ny, 2))
+    u[:, :, 0] = (-velocity + 2 * velocity * y / height)[None, :]
+    scene.set_initial(1.0, u)
+    scene.add_particles([nx / 2], [height / 2], [2 * radius], [1.0])
+    sim = Simulation(scene)
+    sim.advance(3000)
+    gamma = 2 * velocity / height
+    omega = float(sim.particles.omega.to_numpy()[0])
+    assert omega / (-gamma / 2) == pytest.approx(1.0, abs=0.03)
+    np.testing.assert_allclose(sim.particles.pos.to_numpy()[0], [nx / 2, height / 2], atol=1e-6)
+
+
+def faxen_drag_coefficient(radius: float, half_gap: float) -> float:
+    """Faxen (1946) drag F / (mu U) of a cylinder moving midway between two parallel plates at
+    vanishing Reynolds number (as quoted by Ben Richou, Ambari & Naciri, Chem. Eng. Sci. 59,
+    3215 (2004)): 4 pi / (ln(l/a) - 0.9157 + 1.7244 k^2 - 1.7302 k^4 + 2.4056 k^6 - 4.5913 k^8),
+    k = a/l, valid for k < 0.5."""
+    k = radius / half_gap
+    return 4 * math.pi / (math.log(1 / k) - 0.9157 + 1.7244 * k**2 - 1.7302 * k**4 + 2.4056 * k**6 - 4.5913 * k**8)
+
+
+def test_settling_disc_terminal_velocity_faxen():
+    """A disc (rho_s = 2) settling midway between two vertical walls in a tall closed box reaches
+    U = (rho_s - rho_f) g pi a^2 / (lambda mu) with Faxen's lambda (above). Set-up: gap H = 40,
+    a = 5 (k = 0.25), tau = 1, g = 1e-5, Re = U D / nu = 0.013. Measured: U / U_Faxen = 0.965
+    here, 0.994 at twice the resolution (a = 8, H = 64): the error is first order in 1/a, from the
+    staircase surface. Tolerance 5 % at a = 5."""
+    radius, gap, tau, g, rho_s = 5.0, 40, 1.0, 1e-5, 2.0
+    nx, ny = gap + 1, 121
+    scene = Scene("settle", nx, ny, tau, walls={face: Wall() for face in Face})
+    scene.add_particles([gap / 2], [90.0], [2 * radius], [rho_s], gravity=(0.0, -g))
+    sim = Simulation(scene)
+    sim.advance(6000)
+    speeds = []
+    for _ in range(4):
+        sim.advance(500)
+        speeds.append(-float(sim.particles.vel.to_numpy()[0, 1]))
+    nu = (tau - 0.5) / 3
+    faxen = (rho_s - 1.0) * g * math.pi * radius**2 / (faxen_drag_coefficient(radius, gap / 2) * nu)
+    assert max(speeds) - min(speeds) < 0.01 * faxen  # terminal: steady to 1 %
+    assert np.mean(speeds) / faxen == pytest.approx(1.0, abs=0.05)
+    assert float(sim.particles.pos.to_numpy()[0, 0]) == pytest.approx(gap / 2, abs=1e-6)  # stays centred
+
+
+def test_mass_drift_of_disc_crossing_periodic_channel():
+    """A neutrally buoyant disc (D = 10) carried ~20 diameters along a force-driven periodic
+    channel. Moving walls cover and uncover nodes; the mean density of the fluid nodes drifts by
+    the refill rule and the wall closure. Measured: +1.3e-3 after 8000 steps (213 nodes
+    travelled), i.e. ~6e-5 per diameter travelled. Bound: 1.5e-4 per diameter travelled, and the
+    total fluid mass (fluid node count times mean density) stays within 0.5 % of its start."""
+    nx, ny, tau = 100, 41, 0.8
+    height = ny - 1
+    nu = (tau - 0.5) / 3
+    force = 8 * nu * 0.03 / height**2  # centreline speed 0.03
+    scene = Scene("drift", nx, ny, tau, walls={Face.BOTTOM: Wall(), Face.TOP: Wall()}, body_force=(force, 0.0))
+    y = np.arange(ny)
+    u = np.zeros((nx, ny, 2))
+    u[:, :, 0] = (force / (2 * nu) * y * (height - y))[None, :]
+    scene.set_initial(1.0, u)
+    scene.add_particles([20.0], [height / 2 + 2.0], [10.0], [1.0])
+    sim = Simulation(scene)
+    sim.advance(1)
+    mass0, nodes0 = sim.mass(), sim.fluid_mask.sum()
+    x0 = float(sim.particles.pos.to_numpy()[0, 0])
+    travelled = 0.0
+    for _ in range(8):
+        sim.advance(1000)
+        x = float(sim.particles.pos.to_numpy()[0, 0])
+        travelled += (x - x0) % nx
+        x0 = x
+    drift = sim.mass() / sim.fluid_mask.sum() - mass0 / nodes0
+    assert travelled > 15 * 10  # it really crossed the channel more than once
+    assert abs(drift) < 1.5e-4 * travelled / 10
+    assert sim.mass() == pytest.approx(mass0, rel=5e-3)
+
+
+@pytest.mark.parametrize(
+    "kwargs, words",
+    [
+        (dict(x=[10.0, 14.0], y=[20.0, 20.0], diameter=[6.0, 6.0]), ["overlap"]),
+        (dict(x=[2.0], y=[20.0], diameter=[6.0]), ["particle 0", "wall"]),
+        (dict(x=[20.0], y=[20.0], diameter=[-1.0]), ["diameter"]),
+    ],
+)
+def test_bad_initial_discs_are_refused(kwargs, words):
+    scene = Scene("bad", 40, 40, 0.8, walls={face: Wall() for face in Face})
+    scene.add_particles(density=[1.0] * len(kwargs["x"]), **kwargs)
+    with pytest.raises(ConfigError) as err:
+        Simulation(scene)
+    message = str(err.value).lower()
+    for w in words:
+        assert w in message, message
