@@ -81,10 +81,11 @@ def cross2(a: tm.vec2, b: tm.vec2) -> float:
 
 
 @ti.func
-def inamuro_closure(g: vec9, unknown: vec9, u_wall: tm.vec2, g_here: vec9) -> vec9:
+def inamuro_closure(g: vec9, unknown: vec9, u_wall: tm.vec2, g_here: vec9, half_force: tm.vec2) -> vec9:
     """Fill the unknown populations of a wall node (Inamuro, Yoshino & Ogino 1995).
 
-    Populations are deviations g = f - w. The unknowns are set to an equilibrium
+    Populations are deviations g = f - w. ``half_force`` is F/2 of the Guo scheme, whose
+    velocity is (sum f c + F/2)/rho: the wall node's momentum sum f c is rho_w u_w - F/2. The unknowns are set to an equilibrium
     f_i = f_i^eq(rho', u_w + u') with u' a slip velocity tangent to the wall; rho', u' and the node
     density rho_w follow from requiring mass rho_w and momentum rho_w u_w at the node.
 
@@ -94,7 +95,8 @@ def inamuro_closure(g: vec9, unknown: vec9, u_wall: tm.vec2, g_here: vec9) -> ve
     cross(h(s), r) = 0 (exact in one iteration for a flat wall, where it reproduces the paper's
     closed-form rho', u_x''). Closure rules, documented in the README:
 
-    - 3 or more unknowns: slip solved as above (flat walls, corners, most staircase nodes);
+    - 3 or more unknowns: slip solved as above (flat walls, corners, most staircase nodes); a
+      slip that does not converge to a finite value below 1 (the lattice speed) is dropped;
     - 1 or 2 unknowns (a lone diagonal or a notch): no slip (s = 0) and rho' from the
       least-squares fit of the momentum condition, as the two conditions cannot both hold;
     - if rho' departs from 1 by more than 1/2 (a flow the closure cannot carry), the unknowns
@@ -115,7 +117,7 @@ def inamuro_closure(g: vec9, unknown: vec9, u_wall: tm.vec2, g_here: vec9) -> ve
         tangent /= tn
     # d(s) = r - h(s). With r = A u_w - B written in deviations: A = A_g + W_K, B = B_g + (Wc)_K,
     # and (Wc)_K = -(Wc)_U, one finds d = (1 + A_g) u_w - B_g - sum_U w_i (P_i - 1)(c_i - u_w).
-    base = (1.0 + a_g) * u_wall - b_g
+    base = (1.0 + a_g) * u_wall - b_g - half_force
     # Newton on cross(h(s), d(s)) = 0 (its slope is cross(h', h + d)); one call site, so that
     # the residual is compiled once: the last pass only evaluates h and d at the final s.
     solve_slip = count >= 2.5 and tn > 0
@@ -128,7 +130,7 @@ def inamuro_closure(g: vec9, unknown: vec9, u_wall: tm.vec2, g_here: vec9) -> ve
             slope = cross2(dh, h + d)
             if ti.abs(slope) > 1e-12:
                 s -= cross2(h, d) / slope
-            if iteration == 2 and not (ti.abs(s) < 0.3):  # no admissible slip (also catches NaN)
+            if iteration == 2 and not (ti.abs(s) < 1.0):  # no admissible slip (also catches NaN)
                 s = 0.0
     v = u_wall + s * tangent
     hh = h.dot(h)

@@ -409,7 +409,7 @@ class FluidModel:
             g_here = vec9(0.0)
             for i in ti.static(range(Q)):
                 g_here[i] = f[b_in, i, x, y]
-            g = inamuro_closure(g, unknown, u_wall, g_here)
+            g = inamuro_closure(g, unknown, u_wall, g_here, 0.5 * tm.vec2(self.force))
         out, drho_node, u = self.collision.collide(g, tm.vec2(self.force))
         self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
 

@@ -70,6 +70,22 @@ def init(arch: str = "cpu", fp: int = 32, threads: int | None = None, debug: boo
         raise ConfigError(f"--arch {arch}: Taichi could not start this backend ({exc}); use --arch cpu") from None
     _state["settings"] = wanted
     _state["arch_name"] = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
+    _bind_vector_types(ti.f32 if fp == 32 else ti.f64)
+
+
+def _bind_vector_types(real) -> None:
+    """Give the float vector types the run's precision.
+
+    Taichi builds ``taichi.math.vec2``... at import, with the pre-init default f32, and so would
+    our ``vec9``; kernels that construct them would then compute in f32 in an fp64 run. The types
+    are rebuilt in place so that every module holding a reference follows.
+    """
+    import taichi.math as tm
+
+    from . import equilibrium
+
+    for vector_type, n in ((tm.vec2, 2), (tm.vec3, 3), (tm.vec4, 4), (equilibrium.vec9, equilibrium.Q)):
+        vector_type.__init__(n, real)
 
 
 def is_initialised() -> bool:

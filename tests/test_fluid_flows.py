@@ -2,8 +2,7 @@
 
 Each test names its reference and tolerance. Grids are small and the runs few: every new
 FluidModel compiles its kernels (seconds each), so runs shared by several tests are module-scoped
-fixtures. "Measured" numbers are from this machine's CPU, fp64 session unless stated; "with the
-fix" means measured on a copy of the package with the fixes the xfail reasons name.
+fixtures. "Measured" numbers are from this machine's CPU, fp64 session unless stated.
 """
 
 import json
@@ -25,8 +24,8 @@ POISEUILLE = str(ROOT / "scenes" / "poiseuille.py")
 
 
 def node_fp() -> int:
-    """Bits the per-node arithmetic really uses: fp64 needs both the session and vec9 in f64
-    (equilibrium.vec9 is f32 in every session today; test_lattice pins that bug)."""
+    """Bits of the per-node arithmetic: the session precision (checked by
+    test_lattice.test_node_arithmetic_uses_the_session_precision)."""
     return 64 if runtime.precision() == 64 and equilibrium.vec9.dtype == ti.f64 else 32
 
 
@@ -77,19 +76,13 @@ def force_runs():
     return {h: run_poiseuille(h, FORCE_U_MAX, "force", 20 * h * h) for h in FORCE_HEIGHTS}
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="Inamuro walls impose sum f c = rho u_w on the pre-collision populations, but with Guo forcing "
-    "the velocity is (sum f c + F/2)/rho: the wall slips with F/(2 rho) and the whole profile is shifted "
-    "by G/2 (fix: momentum target rho_w u_w - F/2 in inamuro_closure, see the report)",
-)
 def test_poiseuille_force_drive_is_exact(force_runs):
     # With the body force (Guo) and Inamuro walls on the node rows, BGK D2Q9 reproduces the
     # parabola exactly (the profile is quadratic, no compressibility: rho = 1 everywhere).
-    # Tolerance: round-off, 1e-11 relative L2 in fp64 (measured with the fixes: 6e-15, 8e-15,
+    # Tolerance: round-off, 1e-11 relative L2 in fp64 (measured: 6e-15, 8e-15,
     # 2.5e-14 for H = 4, 8, 16; wall speed < 1e-15 u_max), 2e-5 in fp32; walls at rest likewise.
-    # Measured now: L2 = 0.064, 0.015, 0.0037 and wall speed G/2: a uniform offset of exactly G/2,
-    # which even "converges" at second order (G/2 / u_max = 4 nu / H^2) but is a wrong wall velocity.
+    # A wall slipping at G/2 (the closure ignoring Guo's F/2) gave L2 = 0.064, 0.015, 0.0037: it
+    # "converges" at second order (G/2 / u_max = 4 nu / H^2), which is why the walls are checked too.
     tol = 1e-11 if node_fp() == 64 else 2e-5
     errors = {h: l2_error(ux, exact_profile(h, gradient_for(h, FORCE_U_MAX))) for h, ux in force_runs.items()}
     walls = {h: np.abs(ux[:, [0, -1]]).max() / FORCE_U_MAX for h, ux in force_runs.items()}
@@ -99,7 +92,7 @@ def test_poiseuille_force_drive_is_exact(force_runs):
 
 def test_poiseuille_force_drive_curvature(force_runs):
     # The viscous balance nu u'' = -G: u - u_exact must be uniform across the channel (the
-    # parabola's curvature is exact; only a uniform wall slip, the bug above, may remain).
+    # parabola's curvature is exact; a wall slip of F/(2 rho) would show as a uniform offset).
     # Tolerance: max |(u - u_exact) - mean| < 1e-10 u_max in fp64 (measured 2e-14 with the vec9
     # fix), 1e-5 in fp32 (measured 2.6e-7 with f32 node arithmetic).
     tol = 1e-10 if node_fp() == 64 else 1e-5
@@ -215,8 +208,8 @@ def cavity():
         u = sim.velocity()
         return np.interp(GHIA_Y, s, u[c, :, 0]) / lid, np.interp(GHIA_X, s, u[:, c, 1]) / lid
 
-    # odd step counts: with the slip clamp of inamuro_closure active (see the xfail below) the
-    # top corners carry a period-5 oscillation, which checkpoints 2000 steps apart would alias
+    # odd step counts, so that a short-period oscillation at the lid corners (seen while the
+    # closure clamped the slip at 0.3) could not hide between checkpoints 2000 steps apart
     sim.advance(12001)
     first = centre_lines()
     sim.advance(2000)
@@ -243,12 +236,6 @@ def test_cavity_corners_follow_the_side_walls(cavity):
     assert np.abs(u[[0, 0, -1, -1], [0, -1, 0, -1]]).max() < 1e-6 * CAVITY_LID
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="boundary.inamuro_closure drops the exact Newton slip when |s| >= 0.3 (s = 0, least-squares rho'): "
-    "next to the downstream lid corner the required slip is 0.34, so that lid node moves at 0.048 "
-    "instead of U = 0.1 (fix: accept any finite converged slip, see the report)",
-)
 def test_cavity_lid_nodes_move_with_the_lid(cavity):
     # Inamuro condition (METHOD.md sec. 2): every wall node's velocity is the wall velocity,
     # exactly. Tolerance: 1e-5 relative on every lid node x = 1 .. N-2.

@@ -21,23 +21,17 @@ from taichi_lbmdem.lattice import CS2, CX, CY, OPP, OPPOSITE, WEIGHTS, C, Q, W, 
 
 from .conftest import FP
 
-VEC9_REASON = (
-    "equilibrium.vec9 = ti.types.vector(Q, float) is created at import, before ti.init, so it binds "
-    "Taichi's pre-init default f32: in an fp64 run every node's populations are computed in f32 "
-    "(fix: re-cook vec9 after ti.init in runtime.init, see the report)"
-)
 
 
 def node_fp() -> int:
-    """Bits the per-node arithmetic really uses: fp64 needs both the session and vec9 in f64."""
+    """Bits of the per-node arithmetic: the session precision (checked by
+    test_lattice.test_node_arithmetic_uses_the_session_precision)."""
     return 64 if runtime.precision() == 64 and equilibrium.vec9.dtype == ti.f64 else 32
 
 
 def roundoff() -> float:
     """Absolute round-off tolerance on quantities of order one, for the precision really used.
 
-    While the vec9 bug stands an fp64 session computes nodes in f32; the tests below then check
-    the formulas at f32 round-off, and test_node_arithmetic_uses_the_session_precision pins the bug.
     """
     return 1e-13 if node_fp() == 64 else 2e-6
 
@@ -281,7 +275,6 @@ def test_stream_collide_step_matches_numpy_roll():
 
 
 
-@pytest.mark.xfail(FP == 64, strict=True, reason=VEC9_REASON)
 def test_node_arithmetic_uses_the_session_precision():
     # An fp64 session must compute in fp64: the population vector type follows the session, and
     # the Taichi equilibrium agrees with NumPy's (fp64) to 1e-14 (f32 arithmetic gives ~3e-9).

@@ -27,8 +27,8 @@ CLOSED_BOX = str(ROOT / "tests" / "scenes" / "closed_box.py")
 
 
 def node_fp() -> int:
-    """Bits the per-node arithmetic really uses: fp64 needs both the session and vec9 in f64
-    (equilibrium.vec9 is f32 in every session today; test_lattice pins that bug)."""
+    """Bits of the per-node arithmetic: the session precision (checked by
+    test_lattice.test_node_arithmetic_uses_the_session_precision)."""
     return 64 if runtime.precision() == 64 and equilibrium.vec9.dtype == ti.f64 else 32
 
 
