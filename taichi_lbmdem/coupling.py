@@ -96,8 +96,9 @@ class Coupling:
         self.n_measured = len(measured)
         self.measured = index_field(measured)
         radii = particles.radius.to_numpy()[mobile] if len(mobile) else np.zeros(1)
-        # half-width of the box a disc can touch in one step: its radius, one node of motion, the wall layer
-        self.half_box = int(math.ceil(float(radii.max()) + WALL_LAYER_OFFSET)) + 2
+        # half-width of the box a disc's nodes can occupy over one step: its covered radius plus one
+        # node of motion (the Mach guard keeps |u| < 1)
+        self.half_box = int(math.ceil(float(radii.max()) + WALL_LAYER_OFFSET)) + 1
         self.box = 2 * self.half_box + 1
         self.nx, self.ny = fluid.nx, fluid.ny
         self.periodic_x, self.periodic_y = fluid.periodic_x, fluid.periodic_y
@@ -105,6 +106,9 @@ class Coupling:
         self.static_owner = ti.field(ti.i32, shape=(self.nx, self.ny))
         self.static_type.from_numpy(fluid.static_types)
         self.static_owner.from_numpy(fluid.static_owner)
+        # Per-disc loops are short: on a CPU one thread avoids a thread-pool barrier per loop
+        # (the same rule as the DEM's schedule); on a GPU they run in parallel.
+        self.serial = particles.serial
         self.omega_visc = 1.0 - 0.5 / fluid.cfg.tau  # (tau - 1/2)/tau in eq. (5)
         self.inv_2tau = 0.5 / fluid.cfg.tau
 
@@ -136,11 +140,13 @@ class Coupling:
     @ti.func
     def reconstruct(self):
         """Node types around every mobile disc from its current position (three passes)."""
+        ti.loop_config(serialize=self.serial)
         for m, a, b in ti.ndrange(self.n_mobile, self.box, self.box):  # forget the last step's marks
             x, y, valid = self.box_node(self.mobile[m], a, b)
             if valid:
                 self.fluid.node_type[x, y] = self.static_type[x, y]
                 self.fluid.owner[x, y] = self.static_owner[x, y]
+        ti.loop_config(serialize=self.serial)
         for m, a, b in ti.ndrange(self.n_mobile, self.box, self.box):  # inside the disc
             p = self.mobile[m]
             x, y, valid = self.box_node(p, a, b)
@@ -150,6 +156,7 @@ class Coupling:
                     self.fluid.node_type[x, y] = ti.cast(NodeType.SOLID, ti.u8)
                     self.fluid.owner[x, y] = p
         self.fluid.n_surface[None] = 0
+        ti.loop_config(serialize=self.serial)
         for m, a, b in ti.ndrange(self.n_mobile, self.box, self.box):  # the surface layer, listed
             p = self.mobile[m]
             x, y, valid = self.box_node(p, a, b)
@@ -200,6 +207,7 @@ class Coupling:
     def surface_stress(self, drho: ti.template(), vel: ti.template(), pi: ti.template()):
         """F = sum_k {sigma.n - rho u [(u - u_p).n]} dS and its moment T (METHOD.md eqs. 5-7)."""
         n_points = ti.static(self.stress.points)
+        ti.loop_config(serialize=self.serial)
         for m in range(self.n_measured):
             p = self.measured[m]
             radius = self.particles.radius[p] + ti.static(self.stress.offset)
@@ -235,6 +243,15 @@ class Coupling:
         self.fluid.n_surface[None] = ti.min(self.fluid.n_surface[None], self.fluid.surface_capacity)
         self.fluid.fluid_stages(f, parity, drho, vel, pi)  # 2. LBM, discs' wall nodes at u_sl
         self.surface_stress(drho, vel, pi)  # 3. hydrodynamic force and torque
+
+    # one launcher per stage, for timing (benchmarks/coupled_stages.py); step() fuses them
+    @ti.kernel
+    def reconstruct_stage(self):
+        self.reconstruct()
+
+    @ti.kernel
+    def stress_stage(self, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+        self.surface_stress(drho, vel, pi)
 
     def step(self, state) -> None:
         """One coupled step: fluid with moving walls, stress integration, then DEM (sub-cycled)."""

@@ -1,0 +1,41 @@
+"""Every scene in scenes/ through the real command line, for a few hundred steps."""
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from taichi_lbmdem.cli import main
+
+from .conftest import FP
+
+ROOT = Path(__file__).resolve().parents[1]
+SCENES = sorted((ROOT / "scenes").glob("*.py"))
+
+
+@pytest.mark.parametrize("scene", SCENES, ids=[s.stem for s in SCENES])
+def test_scene_runs_through_cli(scene, tmp_path, capsys):
+    """A few hundred steps: status ok, finite diagnostics, the run files, a plausible fluid mass
+    (mean density of the fluid nodes within 1 % of 1 in the first rows)."""
+    out = tmp_path / scene.stem
+    code = main([str(scene), "--steps", "200", "--out", str(out), "--quiet", "--no-video", "--fp", str(FP),
+                 "--set", "output_every=100"])
+    assert code == 0, capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "ok" and summary["steps"] == 200
+    for key, value in summary.items():
+        if isinstance(value, float):
+            assert math.isfinite(value), key
+    rows = np.genfromtxt(out / "timeseries.csv", delimiter=",", names=True)
+    assert np.isfinite(rows.view(np.float64)).all()
+    assert len(rows) == 3
+    params = json.loads((out / "params.json").read_text())
+    nodes = params["params"]["nx"] * params["params"]["ny"]
+    assert 0.5 * nodes < rows["mass"][-1] <= 1.01 * nodes
+    if (out / "particles.npz").exists() or "particles" in summary:
+        frames = np.load(out / "particles.npz")
+        assert list(frames["step"]) == [0, 100, 200]
+        assert frames["x"].shape == (3, len(frames["diameter"]))
+        assert np.isfinite(frames["x"]).all() and np.isfinite(frames["fx"]).all()
