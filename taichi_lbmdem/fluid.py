@@ -114,7 +114,8 @@ def classify_solid(mask: np.ndarray) -> np.ndarray:
 
 
 def estimate_normals(mask: np.ndarray, types: np.ndarray) -> np.ndarray:
-    """Outward normals at the wall nodes of a mask: sum_i w_i c_i over the non-solid neighbours."""
+    """Outward normals at the wall nodes of a mask: sum_i w_i c_i over the non-solid neighbours,
+    normalised (zero where they cancel, as on a plate one node thick)."""
     nx, ny = mask.shape
     padded = np.pad(mask, 1, constant_values=True)
     normal = np.zeros((nx, ny, 2))
@@ -123,22 +124,18 @@ def estimate_normals(mask: np.ndarray, types: np.ndarray) -> np.ndarray:
         normal[..., 0] += w * cx * open_side
         normal[..., 1] += w * cy * open_side
     length = np.linalg.norm(normal, axis=-1, keepdims=True)
-    normal = np.where(length > 0, normal / np.where(length > 0, length, 1.0), 0.0)
+    normal = np.where(length > 1e-9, normal / np.where(length > 1e-9, length, 1.0), 0.0)
     normal[types != NodeType.BOUNDARY] = 0.0
     return normal
 
 
-def check_solid_thickness(types: np.ndarray, what: str) -> None:
-    """Every wall node needs a solid neighbour, or the wall has no inside to close against."""
-    nx, ny = types.shape
-    solid = np.pad(types == NodeType.SOLID, 1, constant_values=True)
-    backed = np.zeros((nx, ny), dtype=bool)
-    for cx, cy in zip(CX, CY):
-        backed |= solid[1 + cx : 1 + cx + nx, 1 + cy : 1 + cy + ny]
-    thin = (types == NodeType.BOUNDARY) & ~backed
-    if thin.any():
-        x, y = np.argwhere(thin)[0]
-        raise ConfigError(f"{what} is too thin at node ({x}, {y}): solids must be at least 3 nodes across")
+def check_solid_thickness(types: np.ndarray, normal: np.ndarray) -> None:
+    """A wall node needs a side: where the solid is so thin that fluid lies all around a wall node,
+    its outward normal (hence its set of unknown directions) is undefined."""
+    degenerate = (types == NodeType.BOUNDARY) & (np.linalg.norm(normal, axis=-1) < 0.5)
+    if degenerate.any():
+        x, y = np.argwhere(degenerate)[0]
+        raise ConfigError(f"a solid (obstacle mask or grain) is too thin at node ({x}, {y}): make it at least 3 nodes across")
 
 
 def special_node_list(types: np.ndarray) -> np.ndarray:
@@ -217,11 +214,11 @@ class FluidModel:
             mask |= grain_mask
             owner = np.where(grain_mask, grain_owner, owner).astype(np.int32)
         types = classify_solid(mask)
-        check_solid_thickness(types, "the obstacle mask")
         normal = estimate_normals(mask, types)
         if static_solids is not None and len(static_solids) > 2:
             exact = static_solids[2]
             normal = np.where(grain_mask[..., None], exact, normal)
+        check_solid_thickness(types, normal)
         self.static_normal = ti.Vector.field(2, float, shape=(self.nx, self.ny))
         self.static_normal.from_numpy(normal.astype(runtime.numpy_float()))
         self.static_type_field = ti.field(ti.u8, shape=(self.nx, self.ny))
