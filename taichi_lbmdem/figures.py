@@ -1,0 +1,309 @@
+"""The paper's figures 4 and 6 from saved run directories, and the field recorder that feeds them.
+
+``frames.npz`` in a run directory, rewritten atomically at every saved frame (like
+``particles.npz``, see :mod:`taichi_lbmdem.output`):
+
+- ``step`` (frames,) int64 and ``time`` (frames,) float64;
+- ``velocity`` (frames, wx, wy, 2) float32: the fluid velocity on the saved window, lattice units;
+- ``solid`` (wx, wy) bool: the solid nodes of the window;
+- ``origin`` (2,) int64: the lattice node (x, y) of the window's first node (0, 0 when whole);
+- ``grid`` (2,) int64: the full lattice size (nx, ny).
+
+Command line::
+
+    python -m taichi_lbmdem.figures fig4 RUN_DIR --steps 1000,7000,10000 --out assets/fig4.png
+    python -m taichi_lbmdem.figures fig6 RUN1 RUN2 --steps 5000,17000,22000,27000 --out assets/fig6.png
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ConfigError
+from .render import (
+    PAPER,
+    Backend,
+    Crop,
+    Field,
+    FrameRenderer,
+    field_scale,
+    field_values,
+    resolve_crop,
+    streamline_image,
+    write_png,
+)
+
+FRAMES_FILE = "frames.npz"
+PARTICLES_FILE = "particles.npz"
+FIG6_CROP: Crop = (80, 185, 0, 100)
+
+
+# ---------------------------------------------------------------------------------------------
+# Recording
+
+
+class FieldRecorder:
+    """Accumulates velocity frames of a lattice window and rewrites ``frames.npz`` atomically
+    after each one. solid: the (nx, ny) solid mask of the full lattice; crop: the saved window
+    (x0, x1, y0, y1), half-open, default the whole lattice."""
+
+    def __init__(self, run_dir: str | os.PathLike, solid: np.ndarray, crop: Crop | None = None):
+        solid = np.asarray(solid, bool)
+        self.path = Path(run_dir) / FRAMES_FILE
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.grid = solid.shape
+        x0, x1, y0, y1 = resolve_crop(*self.grid, crop)
+        self.window = (slice(x0, x1), slice(y0, y1))
+        self.origin = (x0, y0)
+        self.solid = solid[self.window].copy()
+        self.steps: list[int] = []
+        self.times: list[float] = []
+        self.velocity: list[np.ndarray] = []
+
+    @classmethod
+    def resume(cls, run_dir: str | os.PathLike) -> FieldRecorder:
+        """A recorder that continues the ``frames.npz`` already in ``run_dir``."""
+        frames = load_frames(run_dir)
+        wx, wy = frames.solid.shape
+        ox, oy = frames.origin
+        solid = np.zeros(frames.grid, bool)
+        solid[ox:ox + wx, oy:oy + wy] = frames.solid
+        recorder = cls(run_dir, solid, (ox, ox + wx, oy, oy + wy))
+        recorder.steps = frames.step.tolist()
+        recorder.times = frames.time.tolist()
+        recorder.velocity = list(frames.velocity)
+        return recorder
+
+    def add(self, step: int, velocity: np.ndarray, time: float | None = None) -> None:
+        """Append the (nx, ny, 2) velocity at ``step`` (``time`` defaults to the step: dt = 1);
+        a repeated step is ignored."""
+        velocity = np.asarray(velocity)
+        if velocity.shape != (*self.grid, 2):
+            raise ValueError(f"velocity has shape {velocity.shape}, expected {(*self.grid, 2)}")
+        if self.steps and self.steps[-1] == step:
+            return
+        self.steps.append(int(step))
+        self.times.append(float(step if time is None else time))
+        self.velocity.append(velocity[self.window].astype(np.float32))
+        tmp = self.path.with_name("frames.tmp.npz")
+        np.savez(tmp, step=np.asarray(self.steps, np.int64), time=np.asarray(self.times, np.float64),
+                 velocity=np.stack(self.velocity), solid=self.solid,
+                 origin=np.asarray(self.origin, np.int64), grid=np.asarray(self.grid, np.int64))
+        os.replace(tmp, self.path)
+
+
+def save_field_frame(run_dir: str | os.PathLike, step: int, velocity: np.ndarray, *,
+                     solid: np.ndarray | None = None, crop: Crop | None = None, time: float | None = None) -> None:
+    """Append one frame to ``run_dir/frames.npz`` without keeping a recorder: the first call
+    creates the file (solid: default no solid nodes; crop: default the whole lattice), later
+    calls continue it (and ignore solid and crop)."""
+    if (Path(run_dir) / FRAMES_FILE).exists():
+        recorder = FieldRecorder.resume(run_dir)
+    else:
+        velocity = np.asarray(velocity)
+        recorder = FieldRecorder(run_dir, np.zeros(velocity.shape[:2], bool) if solid is None else solid, crop)
+    recorder.add(step, velocity, time)
+
+
+# ---------------------------------------------------------------------------------------------
+# Loading
+
+
+@dataclass(frozen=True)
+class FieldFrames:
+    """The contents of ``frames.npz``."""
+
+    step: np.ndarray
+    time: np.ndarray
+    velocity: np.ndarray
+    solid: np.ndarray
+    origin: tuple[int, int]
+    grid: tuple[int, int]
+
+    def nearest(self, step: int) -> int:
+        """Index of the frame nearest to ``step``."""
+        return int(np.argmin(np.abs(self.step - step)))
+
+
+def load_frames(run_dir: str | os.PathLike) -> FieldFrames:
+    path = Path(run_dir) / FRAMES_FILE
+    if not path.exists():
+        raise ConfigError(f"{path}: no saved fluid frames; run the scene with field frames enabled")
+    with np.load(path) as data:
+        if len(data["step"]) == 0:
+            raise ConfigError(f"{path}: holds no frames")
+        return FieldFrames(step=data["step"], time=data["time"], velocity=data["velocity"], solid=data["solid"],
+                           origin=tuple(int(v) for v in data["origin"]), grid=tuple(int(v) for v in data["grid"]))
+
+
+def load_particle_frames(run_dir: str | os.PathLike) -> dict[str, np.ndarray] | None:
+    """The arrays of ``particles.npz``, or None for a run without discs."""
+    path = Path(run_dir) / PARTICLES_FILE
+    if not path.exists():
+        return None
+    with np.load(path) as data:
+        return {k: data[k] for k in ("step", "x", "y", "angle", "diameter", "fixed")}
+
+
+def particles_at(frames: dict[str, np.ndarray] | None, step: int, origin: tuple[int, int]) -> dict | None:
+    """The discs of the particle frame nearest to ``step``, in the coordinates of a window whose
+    first node is the lattice node ``origin`` (the renderer's input)."""
+    if frames is None or len(frames["step"]) == 0:
+        return None
+    k = int(np.argmin(np.abs(frames["step"] - step)))
+    return {"x": frames["x"][k] - origin[0], "y": frames["y"][k] - origin[1], "angle": frames["angle"][k],
+            "diameter": frames["diameter"], "fixed": frames["fixed"]}
+
+
+# ---------------------------------------------------------------------------------------------
+# Figures
+
+
+@dataclass
+class _Run:
+    """A run directory opened for a figure: its fields, discs and the chosen frame indices."""
+
+    frames: FieldFrames
+    particles: dict[str, np.ndarray] | None
+    indices: list[int]
+
+    @classmethod
+    def open(cls, run_dir: str | os.PathLike, steps: list[int]) -> _Run:
+        if not steps:
+            raise ConfigError("--steps: give at least one step")
+        frames = load_frames(run_dir)
+        return cls(frames, load_particle_frames(run_dir), [frames.nearest(s) for s in steps])
+
+    def window_crop(self, crop: Crop | None) -> Crop | None:
+        """A lattice crop in the coordinates of the saved window."""
+        if crop is None:
+            return None
+        ox, oy = self.frames.origin
+        return (crop[0] - ox, crop[1] - ox, crop[2] - oy, crop[3] - oy)
+
+    def vmax(self, field: Field, crop: Crop | None) -> float | None:
+        """One colour scale for all chosen frames: the largest over them, within the crop."""
+        x0, x1, y0, y1 = resolve_crop(*self.frames.solid.shape, crop)
+        values = field_values(self.frames.velocity[self.indices, x0:x1, y0:y1], field)
+        return field_scale(values, field)
+
+    def renderer(self, field: Field, crop: Crop | None, title: str, pixels_per_node: int,
+                 backend: Backend) -> FrameRenderer:
+        window = self.window_crop(crop)
+        return FrameRenderer(*self.frames.solid.shape, field=field, crop=window, pixels_per_node=pixels_per_node,
+                             vmax=self.vmax(field, window), title=title, backend=backend)
+
+    def scene(self, k: int) -> tuple[np.ndarray, np.ndarray, dict | None, int, float]:
+        """velocity, solid, particles, step, time of chosen frame number ``k``."""
+        i = self.indices[k]
+        step = int(self.frames.step[i])
+        return (self.frames.velocity[i], self.frames.solid, particles_at(self.particles, step, self.frames.origin),
+                step, float(self.frames.time[i]))
+
+
+def figure4(run_dir: str | os.PathLike, steps: list[int], out_png: str | os.PathLike, *, columns: int = 4,
+            pixels_per_node: int = 4, backend: Backend = "auto") -> Path:
+    """Sediment snapshots (paper fig. 4): one tile per requested step (the nearest saved frame),
+    ``columns`` tiles a row, u_y shading on one colour scale, discs with rotation lines."""
+    run = _Run.open(run_dir, steps)
+    renderer = run.renderer("vy", None, "", pixels_per_node, backend)
+    tiles = [renderer.render(*run.scene(k)) for k in range(len(steps))]
+    return write_png(out_png, tile(tiles, columns))
+
+
+def figure6(run_dir_model1: str | os.PathLike, run_dir_model2: str | os.PathLike, steps: list[int],
+            out_png: str | os.PathLike, crop: Crop = FIG6_CROP, *, pixels_per_node: int = 4,
+            backend: Backend = "auto") -> Path:
+    """Fines through porous rock (paper fig. 6): one row per requested step, four columns: model 1
+    particles over speed shading, model 1 streamlines, model 2 particles, model 2 streamlines.
+    crop: the lattice window (x0, x1, y0, y1), half-open; each model has its own colour scale."""
+    runs = [_Run.open(run_dir, steps) for run_dir in (run_dir_model1, run_dir_model2)]
+    renderers = [run.renderer("speed", crop, f"model {m}", pixels_per_node, backend) for m, run in enumerate(runs, 1)]
+    tiles = []
+    for k in range(len(steps)):
+        for m, (run, renderer) in enumerate(zip(runs, renderers), 1):
+            velocity, solid, particles, step, time = run.scene(k)
+            tiles.append(renderer.render(velocity, solid, particles, step, time))
+            panel = streamline_image(velocity, solid, particles, renderer.crop, pixels_per_node=pixels_per_node)
+            tiles.append(renderer.frame_panel(panel, step, time, f"model {m} streamlines"))
+    return write_png(out_png, tile(tiles, 4))
+
+
+def tile(images: list[np.ndarray], columns: int) -> np.ndarray:
+    """Images in rows of ``columns``, left to right then top to bottom, each cell the size of the
+    largest image (smaller ones padded with white on the right and bottom)."""
+    h = max(im.shape[0] for im in images)
+    w = max(im.shape[1] for im in images)
+    rows = -(-len(images) // columns)
+    sheet = np.full((rows * h, min(columns, len(images)) * w, 3), PAPER, np.uint8)
+    for n, im in enumerate(images):
+        r, c = divmod(n, columns)
+        sheet[r * h:r * h + im.shape[0], c * w:c * w + im.shape[1]] = im
+    return sheet
+
+
+# ---------------------------------------------------------------------------------------------
+# Command line
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        return [int(float(s)) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a comma-separated list of integers") from None
+
+
+def _crop(text: str) -> Crop:
+    values = _int_list(text)
+    if len(values) != 4:
+        raise argparse.ArgumentTypeError(f"{text!r}: give x0,x1,y0,y1")
+    return tuple(values)
+
+
+def make_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m taichi_lbmdem.figures", description="The paper's figures from run directories.")
+    sub = p.add_subparsers(dest="figure", required=True)
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--steps", type=_int_list, required=True, help="comma-separated steps, e.g. 1000,7000,10000")
+    common.add_argument("--out", required=True, help="output PNG")
+    common.add_argument("--pixels-per-node", type=int, default=4)
+    common.add_argument("--backend", default="auto", choices=["auto", "ggui", "fallback"])
+    fig4 = sub.add_parser("fig4", parents=[common], help="sedimentation snapshots (paper fig. 4)")
+    fig4.add_argument("run", help="run directory with frames.npz and particles.npz")
+    fig4.add_argument("--columns", type=int, default=4)
+    fig6 = sub.add_parser("fig6", parents=[common], help="fines through porous rock, two models (paper fig. 6)")
+    fig6.add_argument("run1", help="model 1 run directory")
+    fig6.add_argument("run2", help="model 2 run directory")
+    fig6.add_argument("--crop", type=_crop, default=FIG6_CROP, help="x0,x1,y0,y1 lattice window (default 80,185,0,100)")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Make one figure; 0 when written, 2 on bad input (one ``error:`` line)."""
+    from . import runtime
+
+    args = make_parser().parse_args(argv)
+    try:
+        if not runtime.is_initialised():  # GGUI needs Taichi; the precision does not matter here
+            runtime.init("cpu", 32)
+        if args.figure == "fig4":
+            out = figure4(args.run, args.steps, args.out, columns=args.columns,
+                          pixels_per_node=args.pixels_per_node, backend=args.backend)
+        else:
+            out = figure6(args.run1, args.run2, args.steps, args.out, args.crop,
+                          pixels_per_node=args.pixels_per_node, backend=args.backend)
+    except ValueError as exc:  # ConfigError included
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print(out)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
