@@ -117,7 +117,7 @@ def build(p: Params) -> Scene:
     scene.add_particles(x, y, d, 1.0, fixed=fixed, contact=contact, stress=SurfaceStressConfig(points=p.stress_points))
     scene.frame_every = p.frame_every
     scene.frame_field = "speed"
-    scene.frame_crop = (80, 185, 0, p.ny - 1)
+    scene.frame_crop = (80, 186, 0, p.ny)  # the paper shows 80 <= x <= 185
     nu = (p.tau - 0.5) / 3.0
     gaps = throats(p)
     track = {"last": fx.copy(), "shift": np.zeros(n_fines)}
@@ -152,5 +152,5 @@ def build(p: Params) -> Scene:
         scene.add_diagnostic(f"flow_path{k + 1}", path_flow(k))
     scene.add_diagnostic("permeability", permeability)
     scene.add_diagnostic("clogged_throats", clogged)
-    scene.on_finish(lambda sim: {"dp": dp, "fines": n_fines, "grains": int(len(gx)), "throat_rows": gaps})
+    scene.on_finish(lambda sim: {"dp": dp, "fines": n_fines, "grains": len(gx), "throat_rows": gaps})
     return scene

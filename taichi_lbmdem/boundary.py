@@ -16,7 +16,7 @@ import taichi as ti
 import taichi.math as tm
 
 from .equilibrium import vec9
-from .lattice import CX, CY, OPP, Q, WEIGHTS
+from .lattice import CX, CY, OPP, WEIGHTS, Q
 
 
 class NodeType(enum.IntEnum):

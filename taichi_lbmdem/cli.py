@@ -38,7 +38,8 @@ def main(argv: list[str] | None = None) -> int:
         runtime.init(args.arch, args.fp, threads=args.threads)
         scene, params = build_scene(args.scene, args.overrides)
         out = args.out or str(Path("runs") / f"{scene.name}-{time.strftime('%Y%m%d-%H%M%S')}")
-        scene.video = not args.no_video
+        if args.no_video:
+            scene.video = False
         summary = run(scene, out, steps=args.steps, quiet=args.quiet, params=params)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -13,7 +13,7 @@ import taichi.math as tm
 
 from .equilibrium import density_deviation, equilibrium_deviation, momentum, vec9
 from .errors import ConfigError
-from .lattice import CX, CY, Q, WEIGHTS
+from .lattice import CX, CY, WEIGHTS, Q
 
 
 class CollisionKind(str, enum.Enum):

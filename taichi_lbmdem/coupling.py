@@ -32,7 +32,6 @@ from .boundary import NodeType
 from .errors import ConfigError
 from .lattice import CX, CY, Q
 
-
 # A disc covers the nodes within R + 1/2 of its centre. Its wall nodes, the outer layer of those,
 # then lie between about R - 1/2 and R + 1/2, centred on the true surface; with the nodes
 # within R alone the no-slip surface sits about half a node inside the disc (measured: the

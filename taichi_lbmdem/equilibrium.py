@@ -8,7 +8,7 @@ carry the flow (PERF_NOTES.md). Then ``rho = 1 + sum g_i`` and ``rho u = sum g_i
 import taichi as ti
 import taichi.math as tm
 
-from .lattice import CX, CY, Q, WEIGHTS
+from .lattice import CX, CY, WEIGHTS, Q
 
 vec9 = ti.types.vector(Q, float)
 

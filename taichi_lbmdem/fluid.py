@@ -22,7 +22,7 @@ from .boundary import Face, NodeType, Wall, inamuro_closure
 from .collision import CollisionKind, make_collision
 from .equilibrium import density_deviation, momentum, second_moment, vec9
 from .errors import ConfigError
-from .lattice import CX, CY, Q, WEIGHTS, equilibrium_numpy
+from .lattice import CX, CY, WEIGHTS, Q, equilibrium_numpy
 
 
 @dataclasses.dataclass

@@ -81,6 +81,8 @@ def run(scene: Scene, out: str, steps: int | None = None, quiet: bool = False, p
         spec = scene.particles
         recorder = ParticleRecorder(rundir.path, spec.diameter, spec.density, spec.fixed)
         save_every = spec.save_every or scene.output_every
+    frames = FrameOutput(scene, sim, rundir.path) if scene.frame_every > 0 else None
+    frame_every = scene.frame_every if frames else total + 1
     loop_seconds = 0.0
     timed_steps = 0
     status, message = "ok", ""
@@ -106,12 +108,15 @@ def run(scene: Scene, out: str, steps: int | None = None, quiet: bool = False, p
     try:
         row = record()
         save_frame()
+        if frames:
+            frames.add()
         if total > 0:  # the first step compiles the kernels: keep it out of the timed loop
             sim.advance(1)
             runtime_sync()
         while sim.step_count < total:
             done = sim.step_count
-            chunk = min(scene.output_every - done % scene.output_every, save_every - done % save_every, total - done)
+            chunk = min(scene.output_every - done % scene.output_every, save_every - done % save_every,
+                        frame_every - done % frame_every, total - done)
             t0 = time.perf_counter()
             sim.advance(chunk)
             runtime_sync()
@@ -123,6 +128,8 @@ def run(scene: Scene, out: str, steps: int | None = None, quiet: bool = False, p
                 summary_now(row, "running")
             if sim.step_count % save_every == 0 or sim.step_count == total:
                 save_frame()
+            if frames and sim.step_count % frame_every == 0:
+                frames.add()
             progress.update(sim.step_count, loop_seconds)
         if sim.step_count % scene.output_every != 0 or total == 0:
             check_state(sim, scene.max_mach)
@@ -138,6 +145,8 @@ def run(scene: Scene, out: str, steps: int | None = None, quiet: bool = False, p
         status, message = "interrupted", f"interrupted at step {sim.step_count}"
     finally:
         progress.close()
+        if frames:
+            frames.close()
         if status != "ok":
             try:
                 row = record() if status == "interrupted" else {}
@@ -147,6 +156,39 @@ def run(scene: Scene, out: str, steps: int | None = None, quiet: bool = False, p
             rundir.write_summary(message=message)
         rundir.close()
     return rundir.summary
+
+
+class FrameOutput:
+    """Velocity frames (frames.npz, for the figures) and, unless turned off, animation.mp4."""
+
+    def __init__(self, scene: Scene, sim: Simulation, path):
+        from .figures import FieldRecorder
+        from .render import FrameRenderer, VideoWriter
+
+        self.sim, self.scene = sim, scene
+        self.solid = sim.model.static_types != 0  # static solids; discs are drawn as discs
+        self.fields = FieldRecorder(path, self.solid, scene.frame_crop)
+        self.renderer = FrameRenderer(sim.nx, sim.ny, field=scene.frame_field, crop=scene.frame_crop,
+                                      title=scene.name) if scene.video else None
+        self.video = VideoWriter(path / "animation.mp4") if scene.video else None
+        spec = scene.particles
+        self.discs = None if spec is None else {"diameter": spec.diameter, "fixed": spec.fixed}
+
+    def add(self) -> None:
+        sim = self.sim
+        velocity = sim.velocity()
+        time = sim.step_count * self.scene.time_step
+        self.fields.add(sim.step_count, velocity, time=time)
+        if self.video is not None:
+            particles = None
+            if self.discs is not None:
+                snap = sim.particles.snapshot()
+                particles = {"x": snap["x"], "y": snap["y"], "angle": snap["angle"], **self.discs}
+            self.video.append(self.renderer.render(velocity, self.solid, particles, sim.step_count, time))
+
+    def close(self) -> None:
+        if self.video is not None:
+            self.video.close()
 
 
 def runtime_sync() -> None:

@@ -29,7 +29,7 @@ Example (a channel driven by a pressure drop)::
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 
@@ -38,7 +38,7 @@ from .collision import CollisionKind
 from .errors import ConfigError
 from .fluid import FluidConfig
 
-__all__ = ["Scene", "Face", "Wall", "CollisionKind"]
+__all__ = ["CollisionKind", "Face", "Scene", "Wall"]
 
 @dataclasses.dataclass
 class ParticleSpec:
@@ -78,6 +78,10 @@ class Scene:
         output_every: steps between rows of timeseries.csv (and guard checks).
         max_mach: stop the run when max |u| / c_s exceeds this (compressibility error grows as Ma^2).
         time_step: physical seconds per lattice step, for the ``time`` column (1.0: lattice time).
+
+    Attributes set after construction: ``frame_every`` (steps between frames of frames.npz and
+    animation.mp4; 0, the default, records none), ``frame_field`` ("vy" or "speed"),
+    ``frame_crop`` ((x0, x1, y0, y1), half-open) and ``video`` (False: no MP4).
     """
 
     def __init__(
@@ -118,8 +122,10 @@ class Scene:
         self.finishers: list[Finisher] = []
         self.params: dict = {}
         self.particles: ParticleSpec | None = None
-        self.video = False
-        self.frame_every = 0
+        self.frame_every = 0  # steps between saved velocity frames (frames.npz) and MP4 frames; 0: none
+        self.frame_field = "vy"  # background of the frames: "vy" (vertical velocity) or "speed"
+        self.frame_crop: tuple | None = None  # (x0, x1, y0, y1) window of the frames, half-open; None: all
+        self.video = True  # write animation.mp4 (the CLI's --no-video turns it off)
 
     # -- particles -------------------------------------------------------------------
     def add_particles(self, x, y, diameter, density, fixed=None, vx=None, vy=None, omega=None, *,
