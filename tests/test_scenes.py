@@ -39,3 +39,23 @@ def test_scene_runs_through_cli(scene, tmp_path, capsys):
         assert list(frames["step"]) == [0, 100, 200]
         assert frames["x"].shape == (3, len(frames["diameter"]))
         assert np.isfinite(frames["x"]).all() and np.isfinite(frames["fx"]).all()
+
+
+def test_sediment_regression_moments():
+    """Regression: moments of the disc positions after 2000 steps of the default sediment scene
+    (fp64) against values stored when the scene was validated (scenes/sediment.py defaults).
+    The block has fallen ~10 nodes and spread sideways; nothing chaotic has happened yet.
+    Tolerance 1e-3 nodes: well above the round-off of a change of summation order, far below
+    the effect of any change to the physics (a 1 % change in g moves mean y by ~0.1)."""
+    from taichi_lbmdem.loader import build_scene
+    from taichi_lbmdem.runtime import precision
+    from taichi_lbmdem.simulation import Simulation
+
+    if precision() != 64:
+        pytest.skip("the stored moments are fp64 values")
+    scene, _ = build_scene(str(ROOT / "scenes" / "sediment.py"), [])
+    sim = Simulation(scene)
+    sim.advance(2000)
+    pos = sim.particles.pos.to_numpy()
+    moments = [pos[:, 0].mean(), pos[:, 1].mean(), pos[:, 0].std(), pos[:, 1].std()]
+    np.testing.assert_allclose(moments, [39.953807527, 51.686105370, 19.631760163, 16.129082777], atol=1e-3)
