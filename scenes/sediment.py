@@ -6,14 +6,14 @@ discs; the fluid carries no hydrostatic gradient), push the fluid out from under
 along the side walls) and consolidate into a bed.
 
 Choices for what the paper leaves open (lattice units, dx = dt = 1):
-- 32 discs, D = 7 +- 10 % (uniform, seeded), in 4 staggered rows: a stress circle of R + 1 is
-  resolved (the settling test gives 3.5 % drag error at R = 5), and 9 discs span the box.
+- 35 discs, D = 7 +- 10 % (uniform, seeded), in 5 staggered rows of 7 with gaps of ~3 nodes:
+  the stress circle at R + 1 is resolved (the settling test gives 3.5 % drag error at R = 5).
 - rho_s / rho_f = 2.5 (quartz-like grains in water).
-- tau = 0.8: nu = 0.1. g = 2e-4: a lone disc's Stokes-like settling speed is ~0.01, so the
-  particle Reynolds number U D / nu ~ 0.7, the Mach number U sqrt(3) ~ 0.02 and the Stokes
-  number (rho_s / rho_f) Re / 9 ~ 0.2: inertia matters little, viscous drag dominates, as for
-  fine sediment. Settling through the box height takes a few thousand steps; the run then
-  follows the slow consolidation to 70,000 steps, as the paper did.
+- tau = 0.8: nu = 0.1. g = 5e-4: the block sinks at ~0.01-0.02 (measured), so the particle
+  Reynolds number U D / nu ~ 1-1.5, the Mach number U sqrt(3) < 0.05 and the Stokes number
+  (rho_s / rho_f) Re / 9 ~ 0.3-0.4: viscous drag dominates, inertia is not negligible, as for
+  fine sand. The bed forms by ~10,000 steps; the run then follows the slow consolidation to
+  70,000 steps, as the paper did.
 - DEM: restitution 0.5 (wet impacts are strongly damped), friction 0.3, overlap at most 5 % of
   the radius at an impact speed of 0.02.
 
