@@ -1,8 +1,9 @@
 """Collision operators. Each is a small class with a ``collide`` ``ti.func``.
 
 The stepper calls ``model.collision.collide(g, force)`` on the nine pulled populations of one
-node and receives the post-collision populations and the node's (rho - 1, u). New operators
-(TRT, MRT) are new classes with the same method; the kernels do not change.
+node, or ``collide_lanes(g0, ..., g8, force)`` on nine vectors of consecutive nodes, and receives
+the post-collision populations and (rho - 1, u). New operators (TRT, MRT) are new classes with
+the same two methods; the kernels do not change.
 """
 
 
@@ -11,22 +12,13 @@ import enum
 import taichi as ti
 import taichi.math as tm
 
-from .equilibrium import density_deviation, equilibrium_deviation, momentum, vec9
+from .equilibrium import vec9
 from .errors import ConfigError
 from .lattice import CX, CY, WEIGHTS, Q
 
 
 class CollisionKind(str, enum.Enum):
     BGK = "bgk"
-
-
-@ti.func
-def guo_source(i: ti.template(), u: tm.vec2, force: tm.vec2, omega: float) -> float:
-    """Guo, Zheng & Shi (2002) forcing term: (1 - omega/2) w_i [3 (c_i - u) + 9 (c_i.u) c_i].F."""
-    cu = CX[i] * u[0] + CY[i] * u[1]
-    ex = 3.0 * (CX[i] - u[0]) + 9.0 * cu * CX[i]
-    ey = 3.0 * (CY[i] - u[1]) + 9.0 * cu * CY[i]
-    return (1.0 - 0.5 * omega) * WEIGHTS[i] * (ex * force[0] + ey * force[1])
 
 
 @ti.data_oriented
@@ -47,23 +39,41 @@ class BGK:
         self.with_force = with_force
 
     @ti.func
-    def velocity(self, drho: float, j: tm.vec2, force: tm.vec2) -> tm.vec2:
-        """Macroscopic velocity of pre-collision populations (Guo: half the force added)."""
-        u = j / (1.0 + drho)
-        if ti.static(self.with_force):
-            u = (j + 0.5 * force) / (1.0 + drho)
-        return u
+    def collide(self, g: vec9, force: tm.vec2):
+        """One node: post-collision populations, rho - 1 and u of the pre-collision state."""
+        o0, o1, o2, o3, o4, o5, o6, o7, o8, drho, ux, uy = self.collide_lanes(
+            g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8], force)
+        return vec9(o0, o1, o2, o3, o4, o5, o6, o7, o8), drho, tm.vec2(ux, uy)
 
     @ti.func
-    def collide(self, g: vec9, force: tm.vec2):
-        drho = density_deviation(g)
-        u = self.velocity(drho, momentum(g), force)
+    def collide_lanes(self, g0, g1, g2, g3, g4, g5, g6, g7, g8, force: tm.vec2):
+        """The same, elementwise: each g_i is a scalar or a ti.Vector of lanes (consecutive nodes),
+        which LLVM turns into SIMD instructions. Returns the nine outputs, rho - 1, u_x, u_y."""
+        g = [g0, g1, g2, g3, g4, g5, g6, g7, g8]
+        drho = g0 + g1 + g2 + g3 + g4 + g5 + g6 + g7 + g8
+        jx = g1 - g3 + g5 - g6 - g7 + g8
+        jy = g2 - g4 + g5 + g6 - g7 - g8
+        if ti.static(self.with_force):  # Guo: u = (sum f c + F/2) / rho
+            jx += 0.5 * force[0]
+            jy += 0.5 * force[1]
+        rho = 1.0 + drho
+        inv_rho = 1.0 / rho
+        ux = jx * inv_rho
+        uy = jy * inv_rho
+        usq = 1.5 * (ux * ux + uy * uy)
         omega = ti.static(self.omega)
-        out = g + omega * (equilibrium_deviation(drho, u) - g)
-        if ti.static(self.with_force):
-            for i in ti.static(range(Q)):
-                out[i] += guo_source(i, u, force, omega)
-        return out, drho, u
+        out = [g0, g1, g2, g3, g4, g5, g6, g7, g8]
+        for i in ti.static(range(Q)):
+            cu = 0.0 * ux
+            if ti.static(CX[i] != 0 or CY[i] != 0):
+                cu = CX[i] * ux + CY[i] * uy
+            geq = WEIGHTS[i] * (drho + rho * (3.0 * cu + 4.5 * cu * cu - usq))
+            out[i] = g[i] + omega * (geq - g[i])
+            if ti.static(self.with_force):  # Guo, Zheng & Shi (2002) source term
+                ex = 3.0 * (CX[i] - ux) + 9.0 * cu * CX[i]
+                ey = 3.0 * (CY[i] - uy) + 9.0 * cu * CY[i]
+                out[i] += (1.0 - 0.5 * omega) * WEIGHTS[i] * (ex * force[0] + ey * force[1])
+        return out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8], drho, ux, uy
 
 
 def make_collision(kind: CollisionKind | str, tau: float, with_force: bool):

@@ -146,17 +146,26 @@ def special_node_list(types: np.ndarray) -> np.ndarray:
     return np.argwhere(special).astype(np.int32)
 
 
+#: Nodes per lane vector along y. The populations are stored as vectors of LANES consecutive
+#: nodes, and the interior kernel works on whole vectors: that is what makes LLVM emit SIMD code
+#: from Taichi (a scalar loop over nodes is not vectorised; see PERF_NOTES.md and the benchmark).
+LANES = 8
+
+
 @ti.data_oriented
 class FluidState:
     """What changes: populations (post-collision, stored as f - w) and moments.
 
-    ``f[b, i, x, y]`` holds two buffers b = 0, 1; ``parity`` names the current one. A step reads
+    ``f[b, i, x, j][l]`` holds population i at node (x, y = j * LANES + l) of buffer b = 0, 1
+    (y is padded up to a multiple of LANES); ``parity`` names the current buffer. A step reads
     buffer ``parity`` and writes ``1 - parity``; swapping is flipping the integer, so one compiled
     kernel serves both directions.
     """
 
     def __init__(self, nx: int, ny: int):
-        self.f = ti.field(float, shape=(2, Q, nx, ny))
+        self.nx, self.ny = nx, ny
+        self.blocks = -(-ny // LANES)
+        self.f = ti.Vector.field(LANES, float, shape=(2, Q, nx, self.blocks))
         self.drho = ti.field(float, shape=(nx, ny))  # rho - 1
         self.velocity = ti.Vector.field(2, float, shape=(nx, ny))
         self.pi = ti.Vector.field(3, float, shape=(nx, ny))  # (Pi_xx, Pi_xy, Pi_yy), recorded with particles
@@ -166,10 +175,20 @@ class FluidState:
     def swap(self) -> None:
         self.parity = 1 - self.parity
 
+    def set_buffers(self, g: np.ndarray) -> None:
+        """Load deviations g = f - w, shape (2, 9, nx, ny), into both buffers."""
+        padded = np.zeros((2, Q, self.nx, self.blocks * LANES))
+        padded[..., : self.ny] = g
+        self.f.from_numpy(padded.reshape(2, Q, self.nx, self.blocks, LANES).astype(runtime.numpy_float()))
+
+    def deviations(self) -> np.ndarray:
+        """Current deviations f_i - w_i, shape (9, nx, ny), float64."""
+        g = self.f.to_numpy()[self.parity].reshape(Q, self.nx, self.blocks * LANES)
+        return g[..., : self.ny].astype(np.float64)
+
     def populations(self) -> np.ndarray:
         """Current populations f_i (not deviations), shape (9, nx, ny), float64."""
-        g = self.f.to_numpy()[self.parity].astype(np.float64)
-        return g + np.asarray(WEIGHTS).reshape(Q, 1, 1)
+        return self.deviations() + np.asarray(WEIGHTS).reshape(Q, 1, 1)
 
 
 @ti.data_oriented
@@ -192,6 +211,7 @@ class FluidModel:
         cfg.validate()
         self.cfg = cfg
         self.nx, self.ny = int(cfg.nx), int(cfg.ny)
+        self.blocks = -(-self.ny // LANES)
         self.force = tuple(float(v) for v in cfg.body_force)
         self.with_force = any(v != 0.0 for v in self.force)
         self.collision = make_collision(cfg.collision, cfg.tau, self.with_force)
@@ -249,7 +269,7 @@ class FluidModel:
         u = np.zeros((self.nx, self.ny, 2)) if velocity is None else np.asarray(velocity, dtype=np.float64)
         g = equilibrium_numpy(rho, u[..., 0], u[..., 1]) - np.asarray(WEIGHTS).reshape(Q, 1, 1)
         g[:, self.static_types == NodeType.SOLID] = 0.0
-        state.f.from_numpy(np.stack([g, g]).astype(runtime.numpy_float()))
+        state.set_buffers(np.stack([g, g]))
         self.compute_moments(state)
         return state
 
@@ -272,19 +292,41 @@ class FluidModel:
         self.update_special_nodes(f, parity, drho, vel, pi)
 
     @ti.func
+    def get(self, f: ti.template(), b: int, i: ti.template(), x: int, y: int):
+        """Population i of node (x, y) in buffer b."""
+        return f[b, i, x, y // LANES][y % LANES]
+
+    @ti.func
+    def put(self, f: ti.template(), b: int, i: ti.template(), x: int, y: int, value):
+        f[b, i, x, y // LANES][y % LANES] = value
+
+    @ti.func
     def pull(self, f: ti.template(), b: int, x: int, y: int) -> vec9:
         """The nine populations arriving at an interior node from buffer b (no wrap needed)."""
         g = vec9(0.0)
         for i in ti.static(range(Q)):
-            g[i] = f[b, i, x - CX[i], y - CY[i]]
+            g[i] = self.get(f, b, i, x - CX[i], y - CY[i])
         return g
+
+    @ti.func
+    def pull_lanes(self, f: ti.template(), b: int, i: ti.template(), x: int, j: int):
+        """Population i arriving at the LANES nodes of block j of column x: the block of column
+        x - c_x, shifted by one lane for c_y = +-1 with the neighbouring block's edge lane."""
+        source = f[b, i, x - CX[i], j]
+        if ti.static(CY[i] == 1):  # lane l takes node y - 1
+            below = f[b, i, x - CX[i], j - 1]
+            source = ti.Vector([below[LANES - 1]] + [source[l - 1] for l in ti.static(range(1, LANES))])
+        elif ti.static(CY[i] == -1):  # lane l takes node y + 1
+            above = f[b, i, x - CX[i], j + 1]
+            source = ti.Vector([source[l + 1] for l in ti.static(range(LANES - 1))] + [above[0]])
+        return source
 
     @ti.func
     def store(self, f: ti.template(), b_in: int, x: int, y: int, g: vec9, out: vec9, drho_node: float,
               u: tm.vec2, drho: ti.template(), vel: ti.template(), pi: ti.template()):
         """Write post-collision populations; with moving solids also the pre-collision moments."""
         for i in ti.static(range(Q)):
-            f[1 - b_in, i, x, y] = out[i]
+            self.put(f, 1 - b_in, i, x, y, out[i])
         if ti.static(self.record_moments):
             drho[x, y] = drho_node
             vel[x, y] = u
@@ -293,17 +335,56 @@ class FluidModel:
     @ti.func
     def stream_collide_interior(self, f: ti.template(), b_in: int, drho: ti.template(), vel: ti.template(),
                                 pi: ti.template()):
-        """Interior nodes: plain pull streaming and collision (solid nodes set to rest)."""
+        """Interior nodes: plain pull streaming and collision (solid nodes set to rest).
+
+        Whole lane blocks away from the bottom and top rows run as vectors; the rest of the first
+        and last block node by node. The edge rows themselves are special nodes.
+        """
         force = tm.vec2(self.force)
+        last = self.blocks - 1
+        head_end = ti.min(LANES, self.ny - 1)  # scalar nodes 1 .. head_end - 1 (first block)
+        tail_start = ti.max(last * LANES, LANES)  # and tail_start .. ny - 2 (last block)
         for x in range(1, self.nx - 1):  # parallel over columns
-            for y in range(1, self.ny - 1):  # serial along the contiguous axis
-                g = self.pull(f, b_in, x, y)
-                out, drho_node, u = self.collision.collide(g, force)
-                if ti.static(self.has_solids):
-                    fluid = self.node_type[x, y] != NodeType.SOLID
-                    for i in ti.static(range(Q)):
-                        out[i] = ti.select(fluid, out[i], 0.0)
-                self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
+            for j in range(1, last):  # serial along y, a block of LANES nodes at a time
+                self.collide_block(f, b_in, x, j, force, drho, vel, pi)
+            for y in range(1, head_end):
+                self.collide_node(f, b_in, x, y, force, drho, vel, pi)
+            for y in range(tail_start, self.ny - 1):
+                self.collide_node(f, b_in, x, y, force, drho, vel, pi)
+
+    @ti.func
+    def collide_node(self, f: ti.template(), b_in: int, x: int, y: int, force: tm.vec2, drho: ti.template(),
+                     vel: ti.template(), pi: ti.template()):
+        g = self.pull(f, b_in, x, y)
+        out, drho_node, u = self.collision.collide(g, force)
+        if ti.static(self.has_solids):
+            if self.node_type[x, y] == NodeType.SOLID:
+                out = vec9(0.0)
+        self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
+
+    @ti.func
+    def collide_block(self, f: ti.template(), b_in: int, x: int, j: int, force: tm.vec2, drho: ti.template(),
+                      vel: ti.template(), pi: ti.template()):
+        g = [self.pull_lanes(f, b_in, i, x, j) for i in ti.static(range(Q))]
+        o0, o1, o2, o3, o4, o5, o6, o7, o8, drho_v, ux, uy = self.collision.collide_lanes(
+            g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8], force)
+        out = [o0, o1, o2, o3, o4, o5, o6, o7, o8]
+        if ti.static(self.has_solids):
+            fluid = ti.Vector([ti.cast(self.node_type[x, j * LANES + l] != NodeType.SOLID, ti.i32)
+                               for l in ti.static(range(LANES))])
+            for i in ti.static(range(Q)):
+                out[i] = ti.select(fluid, out[i], 0.0)
+        for i in ti.static(range(Q)):
+            f[1 - b_in, i, x, j] = out[i]
+        if ti.static(self.record_moments):
+            pxx = 1.0 / 3.0 + g[1] + g[3] + g[5] + g[6] + g[7] + g[8]
+            pyy = 1.0 / 3.0 + g[2] + g[4] + g[5] + g[6] + g[7] + g[8]
+            pxy = g[5] - g[6] + g[7] - g[8]
+            for l in ti.static(range(LANES)):
+                y = j * LANES + l
+                drho[x, y] = drho_v[l]
+                vel[x, y] = tm.vec2(ux[l], uy[l])
+                pi[x, y] = tm.vec3(pxx[l], pxy[l], pyy[l])
 
     @ti.func
     def periodic_images(self, f: ti.template(), b: int):
@@ -313,7 +394,7 @@ class FluidModel:
                 x = 0 if side == 0 else self.nx - 1
                 g = vec9(0.0)
                 for k in ti.static(range(Q)):
-                    g[k] = f[b, k, x, y]
+                    g[k] = self.get(f, b, k, x, y)
                 d = density_deviation(g)
                 self.image_drho[side, y] = d
                 self.image_velocity[side, y] = (momentum(g) - 0.5 * tm.vec2(self.force)) / (1.0 + d)
@@ -380,7 +461,7 @@ class FluidModel:
                     sy -= self.ny
             inside = 0 <= sx < self.nx and 0 <= sy < self.ny
             if inside and self.node_type[sx, sy] != NodeType.SOLID:
-                value = f[b_in, i, sx, sy]
+                value = self.get(f, b_in, i, sx, sy)
                 if ti.static(self.with_pressure_jump):
                     if jump != 0.0:
                         value += self.ghost_shift(i, sx, sy, jump)
@@ -405,7 +486,7 @@ class FluidModel:
         if unknown.sum() > 0:
             g_here = vec9(0.0)
             for i in ti.static(range(Q)):
-                g_here[i] = f[b_in, i, x, y]
+                g_here[i] = self.get(f, b_in, i, x, y)
             g = inamuro_closure(g, unknown, u_wall, g_here, 0.5 * tm.vec2(self.force))
         out, drho_node, u = self.collision.collide(g, tm.vec2(self.force))
         self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
@@ -438,7 +519,7 @@ class FluidModel:
             x, y = node[0], node[1]
             if self.node_type[x, y] == NodeType.SOLID:
                 for i in ti.static(range(Q)):
-                    f[1 - b_in, i, x, y] = 0.0
+                    self.put(f, 1 - b_in, i, x, y, 0.0)
             else:
                 self.update_node(f, b_in, x, y, drho, vel, pi)
 
@@ -452,7 +533,7 @@ class FluidModel:
             else:
                 g = vec9(0.0)
                 for i in ti.static(range(Q)):
-                    g[i] = f[b, i, x, y]
+                    g[i] = self.get(f, b, i, x, y)
                 d = density_deviation(g)
                 drho[x, y] = d
                 velocity[x, y] = (momentum(g) - 0.5 * tm.vec2(self.force)) / (1.0 + d)

@@ -100,7 +100,7 @@ class Simulation:
     def mass(self) -> float:
         """Total fluid mass: sum of rho over non-solid nodes, accumulated in float64."""
         if "mass" not in self._cache:
-            g = self.state.f.to_numpy()[self.state.parity]
+            g = self.state.deviations()
             self._cache["mass"] = float(self.fluid_mask.sum() + g.sum(axis=0, dtype=np.float64)[self.fluid_mask].sum())
         return self._cache["mass"]
 

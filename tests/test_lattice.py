@@ -9,7 +9,6 @@ Tolerances are round-off: ~1e-13 in fp64, ~1e-6 in fp32 (TAICHI_LBMDEM_TEST_FP=3
 """
 
 import numpy as np
-import pytest
 import taichi as ti
 import taichi.math as tm
 
@@ -18,9 +17,6 @@ from taichi_lbmdem.collision import BGK
 from taichi_lbmdem.equilibrium import density_deviation, equilibrium_deviation, momentum, second_moment
 from taichi_lbmdem.fluid import FluidConfig, FluidModel
 from taichi_lbmdem.lattice import CS2, CX, CY, OPP, OPPOSITE, WEIGHTS, C, Q, W, equilibrium_numpy
-
-from .conftest import FP
-
 
 
 def node_fp() -> int:
@@ -259,7 +255,7 @@ def test_stream_collide_step_matches_numpy_roll():
     g = f - W[:, None, None]
     buffers = np.stack([g, g])
     buffers[1 - state.parity] = np.nan  # the other buffer must not be read
-    state.f.from_numpy(buffers)
+    state.set_buffers(buffers)
     tol = 1e-12 if node_fp() == 64 else 1e-6
     for _ in range(3):
         g = numpy_step(g, tau)
