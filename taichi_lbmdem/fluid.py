@@ -146,26 +146,32 @@ def special_node_list(types: np.ndarray) -> np.ndarray:
     return np.argwhere(special).astype(np.int32)
 
 
-#: Nodes per lane vector along y. The populations are stored as vectors of LANES consecutive
-#: nodes, and the interior kernel works on whole vectors: that is what makes LLVM emit SIMD code
-#: from Taichi (a scalar loop over nodes is not vectorised; see PERF_NOTES.md and the benchmark).
-LANES = 8
+def lanes() -> int:
+    """Nodes per lane vector along y: 64 bytes, 16 in f32 and 8 in f64 (measured fastest).
+
+    The populations are stored as vectors of consecutive nodes and the interior kernel works on
+    whole vectors: that is what makes LLVM emit SIMD code from Taichi. A scalar loop over nodes is
+    not vectorised, whatever its structure (Taichi reloads the field's base pointer after every
+    store); see benchmarks/README.md.
+    """
+    return 16 if runtime.precision() == 32 else 8
 
 
 @ti.data_oriented
 class FluidState:
     """What changes: populations (post-collision, stored as f - w) and moments.
 
-    ``f[b, i, x, j][l]`` holds population i at node (x, y = j * LANES + l) of buffer b = 0, 1
-    (y is padded up to a multiple of LANES); ``parity`` names the current buffer. A step reads
+    ``f[b, i, x, j][l]`` holds population i at node (x, y = j * L + l) of buffer b = 0, 1, with
+    L = :func:`lanes` (y is padded up to a multiple of L); ``parity`` names the current buffer. A step reads
     buffer ``parity`` and writes ``1 - parity``; swapping is flipping the integer, so one compiled
     kernel serves both directions.
     """
 
     def __init__(self, nx: int, ny: int):
         self.nx, self.ny = nx, ny
-        self.blocks = -(-ny // LANES)
-        self.f = ti.Vector.field(LANES, float, shape=(2, Q, nx, self.blocks))
+        self.lanes = lanes()
+        self.blocks = -(-ny // self.lanes)
+        self.f = ti.Vector.field(self.lanes, float, shape=(2, Q, nx, self.blocks))
         self.drho = ti.field(float, shape=(nx, ny))  # rho - 1
         self.velocity = ti.Vector.field(2, float, shape=(nx, ny))
         self.pi = ti.Vector.field(3, float, shape=(nx, ny))  # (Pi_xx, Pi_xy, Pi_yy), recorded with particles
@@ -177,13 +183,13 @@ class FluidState:
 
     def set_buffers(self, g: np.ndarray) -> None:
         """Load deviations g = f - w, shape (2, 9, nx, ny), into both buffers."""
-        padded = np.zeros((2, Q, self.nx, self.blocks * LANES))
+        padded = np.zeros((2, Q, self.nx, self.blocks * self.lanes))
         padded[..., : self.ny] = g
-        self.f.from_numpy(padded.reshape(2, Q, self.nx, self.blocks, LANES).astype(runtime.numpy_float()))
+        self.f.from_numpy(padded.reshape(2, Q, self.nx, self.blocks, self.lanes).astype(runtime.numpy_float()))
 
     def deviations(self) -> np.ndarray:
         """Current deviations f_i - w_i, shape (9, nx, ny), float64."""
-        g = self.f.to_numpy()[self.parity].reshape(Q, self.nx, self.blocks * LANES)
+        g = self.f.to_numpy()[self.parity].reshape(Q, self.nx, self.blocks * self.lanes)
         return g[..., : self.ny].astype(np.float64)
 
     def populations(self) -> np.ndarray:
@@ -211,7 +217,8 @@ class FluidModel:
         cfg.validate()
         self.cfg = cfg
         self.nx, self.ny = int(cfg.nx), int(cfg.ny)
-        self.blocks = -(-self.ny // LANES)
+        self.lanes = lanes()
+        self.blocks = -(-self.ny // self.lanes)
         self.force = tuple(float(v) for v in cfg.body_force)
         self.with_force = any(v != 0.0 for v in self.force)
         self.collision = make_collision(cfg.collision, cfg.tau, self.with_force)
@@ -294,11 +301,11 @@ class FluidModel:
     @ti.func
     def get(self, f: ti.template(), b: int, i: ti.template(), x: int, y: int):
         """Population i of node (x, y) in buffer b."""
-        return f[b, i, x, y // LANES][y % LANES]
+        return f[b, i, x, y // self.lanes][y % self.lanes]
 
     @ti.func
     def put(self, f: ti.template(), b: int, i: ti.template(), x: int, y: int, value):
-        f[b, i, x, y // LANES][y % LANES] = value
+        f[b, i, x, y // self.lanes][y % self.lanes] = value
 
     @ti.func
     def pull(self, f: ti.template(), b: int, x: int, y: int) -> vec9:
@@ -310,15 +317,15 @@ class FluidModel:
 
     @ti.func
     def pull_lanes(self, f: ti.template(), b: int, i: ti.template(), x: int, j: int):
-        """Population i arriving at the LANES nodes of block j of column x: the block of column
+        """Population i arriving at the self.lanes nodes of block j of column x: the block of column
         x - c_x, shifted by one lane for c_y = +-1 with the neighbouring block's edge lane."""
         source = f[b, i, x - CX[i], j]
         if ti.static(CY[i] == 1):  # lane l takes node y - 1
             below = f[b, i, x - CX[i], j - 1]
-            source = ti.Vector([below[LANES - 1]] + [source[l - 1] for l in ti.static(range(1, LANES))])
+            source = ti.Vector([below[self.lanes - 1]] + [source[l - 1] for l in ti.static(range(1, self.lanes))])
         elif ti.static(CY[i] == -1):  # lane l takes node y + 1
             above = f[b, i, x - CX[i], j + 1]
-            source = ti.Vector([source[l + 1] for l in ti.static(range(LANES - 1))] + [above[0]])
+            source = ti.Vector([source[l + 1] for l in ti.static(range(self.lanes - 1))] + [above[0]])
         return source
 
     @ti.func
@@ -342,10 +349,10 @@ class FluidModel:
         """
         force = tm.vec2(self.force)
         last = self.blocks - 1
-        head_end = ti.min(LANES, self.ny - 1)  # scalar nodes 1 .. head_end - 1 (first block)
-        tail_start = ti.max(last * LANES, LANES)  # and tail_start .. ny - 2 (last block)
+        head_end = ti.min(self.lanes, self.ny - 1)  # scalar nodes 1 .. head_end - 1 (first block)
+        tail_start = ti.max(last * self.lanes, self.lanes)  # and tail_start .. ny - 2 (last block)
         for x in range(1, self.nx - 1):  # parallel over columns
-            for j in range(1, last):  # serial along y, a block of LANES nodes at a time
+            for j in range(1, last):  # serial along y, a block of self.lanes nodes at a time
                 self.collide_block(f, b_in, x, j, force, drho, vel, pi)
             for y in range(1, head_end):
                 self.collide_node(f, b_in, x, y, force, drho, vel, pi)
@@ -370,8 +377,8 @@ class FluidModel:
             g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8], force)
         out = [o0, o1, o2, o3, o4, o5, o6, o7, o8]
         if ti.static(self.has_solids):
-            fluid = ti.Vector([ti.cast(self.node_type[x, j * LANES + l] != NodeType.SOLID, ti.i32)
-                               for l in ti.static(range(LANES))])
+            fluid = ti.Vector([ti.cast(self.node_type[x, j * self.lanes + l] != NodeType.SOLID, ti.i32)
+                               for l in ti.static(range(self.lanes))])
             for i in ti.static(range(Q)):
                 out[i] = ti.select(fluid, out[i], 0.0)
         for i in ti.static(range(Q)):
@@ -380,8 +387,8 @@ class FluidModel:
             pxx = 1.0 / 3.0 + g[1] + g[3] + g[5] + g[6] + g[7] + g[8]
             pyy = 1.0 / 3.0 + g[2] + g[4] + g[5] + g[6] + g[7] + g[8]
             pxy = g[5] - g[6] + g[7] - g[8]
-            for l in ti.static(range(LANES)):
-                y = j * LANES + l
+            for l in ti.static(range(self.lanes)):
+                y = j * self.lanes + l
                 drho[x, y] = drho_v[l]
                 vel[x, y] = tm.vec2(ux[l], uy[l])
                 pi[x, y] = tm.vec3(pxx[l], pxy[l], pyy[l])
