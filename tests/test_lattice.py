@@ -105,18 +105,22 @@ class EquilibriumProbe:
             self.m2[k] = second_moment(g)
 
 
-def test_taichi_equilibrium_matches_numpy():
-    # Reference: lattice.equilibrium_numpy (METHOD.md eq. 2); moments as in test_numpy_equilibrium_moments.
-    # Tolerance: round-off (1e-13 fp64 / 2e-6 fp32, see roundoff()) on f_i and on the moments.
-    n = 64
-    rng = np.random.default_rng(2)
+def probe_equilibrium(n: int, seed: int):
+    """Random (rho, u) at n nodes, and the Taichi equilibrium f_i of each (as f, not g)."""
+    rng = np.random.default_rng(seed)
     rho = 1.0 + 0.05 * rng.standard_normal(n)
     u = 0.1 * rng.standard_normal((n, 2))
     probe = EquilibriumProbe(n)
     probe.drho.from_numpy(rho - 1.0)
     probe.u.from_numpy(u)
     probe.run()
-    feq = probe.geq.to_numpy().astype(np.float64) + W[None, :]
+    return rho, u, probe.geq.to_numpy().astype(np.float64) + W[None, :], probe
+
+
+def test_taichi_equilibrium_matches_numpy():
+    # Reference: lattice.equilibrium_numpy (METHOD.md eq. 2); moments as in test_numpy_equilibrium_moments.
+    # Tolerance: round-off (1e-13 fp64 / 2e-6 fp32, see roundoff()) on f_i and on the moments.
+    rho, u, feq, probe = probe_equilibrium(64, seed=2)
     np.testing.assert_allclose(feq, equilibrium_numpy(rho, u[:, 0], u[:, 1]).T, rtol=0, atol=roundoff())
     np.testing.assert_allclose(1.0 + probe.m0.to_numpy(), rho, rtol=0, atol=roundoff())
     np.testing.assert_allclose(probe.m1.to_numpy(), rho[:, None] * u, rtol=0, atol=roundoff())
@@ -277,14 +281,6 @@ def test_node_arithmetic_uses_the_session_precision():
     # In an fp32 session this holds trivially (and the test passes).
     expected = ti.f64 if runtime.precision() == 64 else ti.f32
     assert equilibrium.vec9.dtype == expected, f"vec9 is {equilibrium.vec9.dtype}, the session is {expected}"
-    n = 16
-    rng = np.random.default_rng(6)
-    rho = 1.0 + 0.05 * rng.standard_normal(n)
-    u = 0.1 * rng.standard_normal((n, 2))
-    probe = EquilibriumProbe(n)
-    probe.drho.from_numpy(rho - 1.0)
-    probe.u.from_numpy(u)
-    probe.run()
-    feq = probe.geq.to_numpy().astype(np.float64) + W[None, :]
+    rho, u, feq, _ = probe_equilibrium(16, seed=6)
     tol = 1e-14 if runtime.precision() == 64 else 2e-6
     np.testing.assert_allclose(feq, equilibrium_numpy(rho, u[:, 0], u[:, 1]).T, rtol=0, atol=tol)
