@@ -8,7 +8,8 @@ Per coupled step (METHOD.md section 7):
    geometry, classified once by :class:`~taichi_lbmdem.fluid.FluidModel`.
 2. The fluid step, with the particle's BOUNDARY nodes closed by the Inamuro condition at the
    local rigid velocity u_sl = u_p + Omega x (x - x_p) (METHOD.md eq. 8).
-3. :class:`SurfaceStress` (Inamuro, Maeba & Ogino 2000): force and torque on each mobile disc.
+3. The force scheme, :class:`SurfaceStress` (Inamuro, Maeba & Ogino 2000): force and torque on
+   each mobile disc (and on fixed grains whose drag a scene asks for).
 
 Refill rule. Moving discs cover and uncover nodes only through the wall layer: a fluid node
 that a disc reaches becomes a wall node first (it keeps its populations and mass, and its
@@ -86,10 +87,8 @@ class Coupling:
         """mobile: indices of the discs that move (reconstructed each step); measured: indices of
         the discs whose hydrodynamic force is integrated (the mobile ones, plus fixed grains where
         a scene asks for their drag)."""
-        stress.validate()
         self.fluid = fluid
         self.particles = particles
-        self.stress = stress
         self.n_mobile = len(mobile)
         self.mobile = index_field(mobile)
         self.n_measured = len(measured)
@@ -108,8 +107,7 @@ class Coupling:
         # Per-disc loops are short: on a CPU one thread avoids a thread-pool barrier per loop
         # (the same rule as the DEM's schedule); on a GPU they run in parallel.
         self.serial = particles.serial
-        self.omega_visc = 1.0 - 0.5 / fluid.cfg.tau  # (tau - 1/2)/tau in eq. (5)
-        self.inv_2tau = 0.5 / fluid.cfg.tau
+        self.forces = make_force_scheme(self, stress)
 
     # ---------------------------------------------------------------- box geometry
     @ti.func
@@ -179,7 +177,55 @@ class Coupling:
             y = (y + self.ny) % self.ny
         return x, y
 
-    # ---------------------------------------------------------------- surface stress
+    # ---------------------------------------------------------------- the coupled step
+    @ti.kernel
+    def _fluid_step(self, f: ti.template(), parity: int, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+        self.reconstruct()  # 1. node types from the discs' positions, and their wall-node list
+        self.fluid.n_surface[None] = ti.min(self.fluid.n_surface[None], self.fluid.surface_capacity)
+        self.fluid.fluid_stages(f, parity, drho, vel, pi)  # 2. LBM, discs' wall nodes at u_sl
+        self.forces.apply(drho, vel, pi)  # 3. hydrodynamic force and torque
+
+    # one launcher per stage, for timing (benchmarks/coupled_stages.py); step() fuses them
+    @ti.kernel
+    def reconstruct_stage(self):
+        self.reconstruct()
+
+    @ti.kernel
+    def stress_stage(self, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+        self.forces.apply(drho, vel, pi)
+
+    def step(self, state) -> None:
+        """One coupled step: fluid with moving walls, stress integration, then DEM (sub-cycled)."""
+        self._fluid_step(state.f, state.parity, state.drho, state.velocity, state.pi)
+        state.swap()
+        state.steps_done += 1
+        self.particles.advance()  # 4.-5. contacts, gravity and buoyancy, Newton-Euler
+
+
+@ti.data_oriented
+class SurfaceStress:
+    """Fluid force and torque by surface-stress integration (Inamuro, Maeba & Ogino 2000).
+
+    The force scheme's interface, which other schemes (momentum exchange, partially saturated
+    cells) will share: built from the coupling and a config, and a ``ti.func apply(drho, vel,
+    pi)`` that writes ``particles.f_hydro`` and ``t_hydro`` of the measured discs from the
+    step's recorded pre-collision moments.
+    """
+
+    kind = CouplingKind.SURFACE_STRESS
+
+    def __init__(self, geometry, config: SurfaceStressConfig):
+        config.validate()
+        self.geometry = geometry
+        self.config = config
+        self.particles = geometry.particles
+        self.nx, self.ny = geometry.nx, geometry.ny
+        self.n_measured, self.measured = geometry.n_measured, geometry.measured
+        self.serial = geometry.serial
+        tau = geometry.fluid.cfg.tau
+        self.omega_visc = 1.0 - 0.5 / tau  # (tau - 1/2)/tau in eq. (5)
+        self.inv_2tau = 0.5 / tau
+
     @ti.func
     def sample(self, drho: ti.template(), vel: ti.template(), pi: ti.template(), point: tm.vec2):
         """Bilinear interpolation of rho, rho u and Pi (linear in f_i, so the same as interpolating f_i)."""
@@ -193,7 +239,7 @@ class Coupling:
         for corner in ti.static(range(4)):
             ox, oy = corner % 2, corner // 2
             w = (tx if ox else 1.0 - tx) * (ty if oy else 1.0 - ty)
-            x, y = self.wrap(x0 + ox, y0 + oy)
+            x, y = self.geometry.wrap(x0 + ox, y0 + oy)
             x = ti.min(ti.max(x, 0), self.nx - 1)
             y = ti.min(ti.max(y, 0), self.ny - 1)
             r = 1.0 + drho[x, y]
@@ -203,13 +249,13 @@ class Coupling:
         return rho, j, p2
 
     @ti.func
-    def surface_stress(self, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+    def apply(self, drho: ti.template(), vel: ti.template(), pi: ti.template()):
         """F = sum_k {sigma.n - rho u [(u - u_p).n]} dS and its moment T (METHOD.md eqs. 5-7)."""
-        n_points = ti.static(self.stress.points)
+        n_points = ti.static(self.config.points)
         ti.loop_config(serialize=self.serial)
         for m in range(self.n_measured):
             p = self.measured[m]
-            radius = self.particles.radius[p] + ti.static(self.stress.offset)
+            radius = self.particles.radius[p] + ti.static(self.config.offset)
             centre = self.particles.pos[p]
             u_p = self.particles.vel[p]
             d_s = 2.0 * math.pi * radius / n_points
@@ -235,26 +281,9 @@ class Coupling:
             self.particles.f_hydro[p] = force
             self.particles.t_hydro[p] = torque
 
-    # ---------------------------------------------------------------- the coupled step
-    @ti.kernel
-    def _fluid_step(self, f: ti.template(), parity: int, drho: ti.template(), vel: ti.template(), pi: ti.template()):
-        self.reconstruct()  # 1. node types from the discs' positions, and their wall-node list
-        self.fluid.n_surface[None] = ti.min(self.fluid.n_surface[None], self.fluid.surface_capacity)
-        self.fluid.fluid_stages(f, parity, drho, vel, pi)  # 2. LBM, discs' wall nodes at u_sl
-        self.surface_stress(drho, vel, pi)  # 3. hydrodynamic force and torque
 
-    # one launcher per stage, for timing (benchmarks/coupled_stages.py); step() fuses them
-    @ti.kernel
-    def reconstruct_stage(self):
-        self.reconstruct()
-
-    @ti.kernel
-    def stress_stage(self, drho: ti.template(), vel: ti.template(), pi: ti.template()):
-        self.surface_stress(drho, vel, pi)
-
-    def step(self, state) -> None:
-        """One coupled step: fluid with moving walls, stress integration, then DEM (sub-cycled)."""
-        self._fluid_step(state.f, state.parity, state.drho, state.velocity, state.pi)
-        state.swap()
-        state.steps_done += 1
-        self.particles.advance()  # 4.-5. contacts, gravity and buoyancy, Newton-Euler
+def make_force_scheme(geometry, config):
+    """The force scheme for a config; each scheme's config class names its kind."""
+    if isinstance(config, SurfaceStressConfig):
+        return SurfaceStress(geometry, config)
+    raise ConfigError(f"unknown fluid-force scheme config {config!r}; use SurfaceStressConfig")

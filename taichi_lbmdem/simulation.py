@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+import sys
 
 import numpy as np
 
 from .boundary import Face
 from .coupling import WALL_LAYER_OFFSET
+from .errors import ConfigError
 from .fluid import FluidModel
 from .lattice import CS2
 from .scene import Scene
@@ -46,6 +48,7 @@ class Simulation:
         )
         grains = np.flatnonzero(spec.fixed)
         mobile = np.flatnonzero(~spec.fixed)
+        check_disc_resolution(spec, mobile)
         mask, owner, normal = disc_mask(self.nx, self.ny, spec.x[grains], spec.y[grains], spec.diameter[grains] / 2,
                                         grains, periodic_x=scene.fluid.periodic(Face.LEFT),
                                         periodic_y=scene.fluid.periodic(Face.BOTTOM))
@@ -114,6 +117,35 @@ class Simulation:
 
     def min_density(self) -> float:
         return float(self.density()[self.fluid_mask].min())
+
+
+#: Below this diameter [lattice units] a mobile disc's wall layer and stress circle are too coarse:
+#: the drag error, 0.6 % at D = 16 and 3.5 % at D = 10 (Faxen settling test), grows fast below.
+MIN_RESOLVED_DIAMETER = 6.0
+#: Below this density ratio rho_s / rho_f the explicit force coupling (force from the last fluid
+#: step, no added-mass correction) is unstable. Measured with a D = 10 disc rising in a closed box
+#: (tau = 1): stable over 3000 steps at 0.3, 0.5 and 1; NaN within 300 steps at 0.1.
+MIN_DENSITY_RATIO = 0.3
+
+
+def check_disc_resolution(spec, mobile) -> None:
+    """Refuse density ratios the explicit coupling cannot carry; warn about under-resolved discs."""
+    if len(mobile) == 0:
+        return
+    ratio = spec.density[mobile] / spec.fluid_density if spec.fluid_density > 0 else np.inf
+    if np.min(ratio) < MIN_DENSITY_RATIO:
+        k = int(mobile[np.argmin(ratio)])
+        raise ConfigError(
+            f"particle {k}: density ratio rho_s/rho_f = {np.min(ratio):.3g} is below {MIN_DENSITY_RATIO}, where the "
+            "explicit fluid-force coupling is unstable; use denser discs (density >= "
+            f"{MIN_DENSITY_RATIO * spec.fluid_density:g})"
+        )
+    small = spec.diameter[mobile] < MIN_RESOLVED_DIAMETER
+    if small.any():
+        k = int(mobile[np.flatnonzero(small)[0]])
+        print(f"warning: {int(small.sum())} mobile disc(s) smaller than D = {MIN_RESOLVED_DIAMETER:g} lattice units "
+              f"(particle {k}: D = {spec.diameter[k]:g}); their drag is poorly resolved (3.5 % error at D = 10, more below), "
+              "use a finer lattice", file=sys.stderr)
 
 
 def surface_capacity(radii) -> int:

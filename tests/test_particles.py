@@ -150,3 +150,28 @@ def test_bad_initial_discs_are_refused(kwargs, words):
     message = str(err.value).lower()
     for w in words:
         assert w in message, message
+
+
+def test_density_ratio_below_the_stable_range_is_refused():
+    """The explicit coupling (force of the last fluid step, no added-mass correction) carries
+    density ratios down to MIN_DENSITY_RATIO = 0.3 (a D = 10 disc rising in a closed box is stable
+    at 0.3, 0.5, 1 and gives NaN within 300 steps at 0.1); below it the run is refused with the
+    safe range, not run to garbage."""
+    from taichi_lbmdem.simulation import MIN_DENSITY_RATIO
+
+    scene = Scene("light", 41, 41, 1.0, walls={face: Wall() for face in Face})
+    scene.add_particles([20.0], [20.0], [10.0], [0.5 * MIN_DENSITY_RATIO], gravity=(0.0, -1e-5))
+    with pytest.raises(ConfigError, match="density ratio"):
+        Simulation(scene)
+
+
+def test_small_disc_warns(capsys):
+    """A mobile disc below MIN_RESOLVED_DIAMETER gets a one-line warning naming it and the fix."""
+    from taichi_lbmdem.simulation import MIN_RESOLVED_DIAMETER
+
+    scene = Scene("small", 41, 41, 1.0, walls={face: Wall() for face in Face})
+    scene.add_particles([20.0], [20.0], [MIN_RESOLVED_DIAMETER - 2.0], [1.0])
+    Simulation(scene)
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.startswith("warning:")]
+    assert len(lines) == 1 and "particle 0" in lines[0] and "finer lattice" in lines[0]

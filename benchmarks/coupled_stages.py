@@ -1,0 +1,126 @@
+"""Per-stage cost of one coupled step (reconstruction, LBM, disc surfaces, stress, DEM).
+
+Times each stage through its own launcher on the scene as built (after a short warm-up, so
+that the discs are in motion), repeated and best-of. The coupled step itself fuses the first
+four stages into one kernel; its time is reported as ``coupled_step``.
+
+    python benchmarks/coupled_stages.py [--scenes sediment,porous] [--threads 2] [--fp 32] [--warmup 500]
+
+Writes benchmarks/out/coupled_stages.csv and .json.
+"""
+
+import argparse
+import csv
+import json
+import os
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+OUT = ROOT / "benchmarks" / "out"
+
+
+def time_call(fn, repeats: int, sync) -> float:
+    """Best of 3 batches: seconds per call."""
+    fn()
+    sync()
+    best = float("inf")
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for _ in range(repeats):
+            fn()
+        sync()
+        best = min(best, (time.perf_counter() - t0) / repeats)
+    return best
+
+
+def stage_times(scene_name: str, warmup: int, repeats: int) -> dict:
+    import taichi as ti
+
+    from taichi_lbmdem.loader import build_scene
+    from taichi_lbmdem.simulation import Simulation
+
+    scene, _ = build_scene(str(ROOT / "scenes" / f"{scene_name}.py"), [])
+    sim = Simulation(scene)
+    sim.advance(warmup)
+    model, coupling, state = sim.model, sim.coupling, sim.state
+    fields = (state.drho, state.velocity, state.pi)
+    surfaces = model.n_surface[None]
+
+    def fluid_only():
+        model.n_surface[None] = 0
+        model._step(state.f, state.parity, *fields)
+
+    def fluid_with_surfaces():
+        model.n_surface[None] = surfaces
+        model._step(state.f, state.parity, *fields)
+
+    results = {
+        "coupled_step": time_call(lambda: coupling.step(state), repeats, ti.sync),
+        "reconstruct": time_call(coupling.reconstruct_stage, repeats, ti.sync),
+        "lbm": time_call(fluid_only, repeats, ti.sync),
+    }
+    results["disc_surfaces"] = time_call(fluid_with_surfaces, repeats, ti.sync) - results["lbm"]
+    results["stress"] = time_call(lambda: coupling.stress_stage(*fields), repeats, ti.sync)
+    results["dem"] = time_call(sim.particles.advance, repeats, ti.sync)
+    model.n_surface[None] = surfaces
+    return {
+        "scene": scene_name,
+        "grid": [sim.nx, sim.ny],
+        "particles": sim.particles.n,
+        "mobile": sim.particles.n_mobile,
+        "wall_nodes": int(surfaces),
+        "dem_substeps": sim.particles.n_substeps,
+        "stress_points": coupling.forces.config.points,
+        "microseconds": {k: 1e6 * v for k, v in results.items()},
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", default="sediment,porous")
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--fp", type=int, default=32)
+    parser.add_argument("--warmup", type=int, default=500)
+    parser.add_argument("--repeats", type=int, default=200)
+    args = parser.parse_args()
+    from taichi_lbmdem import runtime
+
+    runtime.init("cpu", args.fp, threads=args.threads)
+    load_before = os.getloadavg()
+    rows = [stage_times(name, args.warmup, args.repeats) for name in args.scenes.split(",")]
+    OUT.mkdir(parents=True, exist_ok=True)
+    meta = {
+        "threads": args.threads,
+        "fp": args.fp,
+        "load_before": load_before,
+        "load_after": os.getloadavg(),
+        "time": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+    (OUT / "coupled_stages.json").write_text(json.dumps({"meta": meta, "scenes": rows}, indent=2))
+    stages = ["coupled_step", "reconstruct", "lbm", "disc_surfaces", "stress", "dem"]
+    with open(OUT / "coupled_stages.csv", "w", newline="") as fh:
+        writer = csv.writer(fh)
+        writer.writerow(["scene", "nx", "ny", "mobile", "wall_nodes", "stage", "microseconds", "fraction_of_step"])
+        for row in rows:
+            step = row["microseconds"]["coupled_step"]
+            for stage in stages:
+                us = row["microseconds"][stage]
+                writer.writerow(
+                    [
+                        row["scene"],
+                        *row["grid"],
+                        row["mobile"],
+                        row["wall_nodes"],
+                        stage,
+                        f"{us:.1f}",
+                        f"{us / step:.3f}",
+                    ]
+                )
+    for row in rows:
+        print(row["scene"], {k: round(v, 1) for k, v in row["microseconds"].items()})
+    print("load", meta["load_before"], meta["load_after"])
+
+
+if __name__ == "__main__":
+    main()
