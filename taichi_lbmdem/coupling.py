@@ -50,8 +50,10 @@ class SurfaceStressConfig:
 
     points: quadrature points N on the circle (the paper: 400).
     offset: delta, the circle's distance outside the disc surface [lattice units]. The
-    bilinear stencil of each point must avoid the disc's SOLID interior (d <= R - 1), so
-    delta >= 0.5; the default 1.0 keeps it one node into the fluid.
+    bilinear stencil of a point reaches up to about 1.4 nodes inward, and the disc's SOLID
+    interior (which carries no fluid) lies below about R - 0.5 (the wall layer spans about
+    R - 0.9 .. R + 0.5, see WALL_LAYER_OFFSET), so delta >= 1 keeps the stencil on fluid and wall
+    nodes.
     """
 
     points: int = 400
@@ -60,8 +62,8 @@ class SurfaceStressConfig:
     def validate(self) -> None:
         if self.points < 8:
             raise ConfigError(f"stress_points={self.points} is too few; use at least 8 (the paper uses 400)")
-        if not self.offset >= 0.5:
-            raise ConfigError(f"stress_offset={self.offset} must be >= 0.5 lattice units so that the stencil stays out of the disc")
+        if not self.offset >= 1.0:
+            raise ConfigError(f"stress offset={self.offset} must be >= 1 lattice unit so that the stencil stays out of the disc")
 
 
 def index_field(ids) -> ti.Field:
