@@ -23,6 +23,8 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--threads", type=int, default=None, help="CPU threads (default: all cores)")
     p.add_argument("--no-video", action="store_true", help="do not write the MP4 animation")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--gui", action="store_true",
+                   help="interactive window: space pause, n step, up/down pressure drop, p screenshot, esc quit")
     return p
 
 
@@ -40,6 +42,13 @@ def main(argv: list[str] | None = None) -> int:
         out = args.out or str(Path("runs") / f"{scene.name}-{time.strftime('%Y%m%d-%H%M%S')}")
         if args.no_video:
             scene.video = False
+        if args.gui:
+            from .interactive import InteractiveRun
+
+            batch = scene.frame_every or scene.output_every
+            result = InteractiveRun(scene, out, batch, scene.steps if args.steps is None else args.steps).run()
+            print(f"{scene.name}: {result['steps']} steps; screenshots in {out}")
+            return 0
         summary = run(scene, out, steps=args.steps, quiet=args.quiet, params=params)
     except ConfigError as exc:
         print(f"error: {exc}", file=sys.stderr)

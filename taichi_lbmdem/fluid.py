@@ -224,8 +224,10 @@ class FluidModel:
         self.collision = make_collision(cfg.collision, cfg.tau, self.with_force)
         self.periodic_x = cfg.periodic(Face.LEFT)
         self.periodic_y = cfg.periodic(Face.BOTTOM)
-        self.delta_rho = 3.0 * float(cfg.pressure_drop)  # p = rho/3
-        self.with_pressure_jump = self.delta_rho != 0.0
+        self.with_pressure_jump = float(cfg.pressure_drop) != 0.0
+        # a field, not a constant, so that the interactive mode can change it without recompiling
+        self.delta_rho = ti.field(float, shape=())
+        self.delta_rho[None] = 3.0 * float(cfg.pressure_drop)  # p = rho/3
         velocity = {face: tuple(float(v) for v in cfg.faces[face].velocity) if face in cfg.faces else (0.0, 0.0) for face in Face}
         self.face_velocity = velocity
         self.solids = solids
@@ -419,7 +421,7 @@ class FluidModel:
         drho_image = self.image_drho[side, sy]
         u = self.image_velocity[side, sy]
         cu = CX[i] * u[0] + CY[i] * u[1]
-        drho_ghost = jump * ti.static(0.5 * self.delta_rho * (self.nx + 1) / self.nx)
+        drho_ghost = jump * self.delta_rho[None] * ti.static(0.5 * (self.nx + 1) / self.nx)
         return (drho_ghost - drho_image) * WEIGHTS[i] * (1.0 + 3.0 * cu + 4.5 * cu * cu - 1.5 * u.dot(u))
 
     @ti.func
@@ -548,6 +550,15 @@ class FluidModel:
     def compute_moments(self, state: FluidState) -> None:
         """Fill state.drho and state.velocity from the current populations."""
         self._moments(state.f, state.parity, state.drho, state.velocity)
+
+    def set_pressure_drop(self, dp: float) -> None:
+        """Change the pressure drop per period (scenes driven by one); takes effect at the next step."""
+        if not self.with_pressure_jump:
+            raise ConfigError("this scene is not driven by a pressure drop; nothing to change")
+        self.delta_rho[None] = 3.0 * float(dp)
+
+    def pressure_drop(self) -> float:
+        return self.delta_rho[None] / 3.0
 
     def fluid_mask(self) -> np.ndarray:
         return self.node_type.to_numpy() != NodeType.SOLID

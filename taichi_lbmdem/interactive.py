@@ -1,0 +1,101 @@
+"""``--gui``: run a scene in a window, with pause, single steps, pressure control and screenshots.
+
+Keys: space pauses or resumes; n advances one batch while paused; up / down raise or lower the
+pressure drop by 10 % (scenes driven by one); p saves a screenshot (PNG) in the run directory;
+escape (or closing the window) stops. The frames are drawn by the same renderer as the MP4
+(its NumPy back end: the window is the only GGUI window of the process) and shown through
+GGUI's canvas, so a display with Vulkan is needed (under Xvfb, the software driver serves).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ConfigError
+from .scene import Scene
+from .simulation import Simulation
+
+KEYS_HELP = "space: pause/resume, n: step, up/down: pressure drop +-10 %, p: screenshot, esc: quit"
+
+
+class InteractiveRun:
+    """A scene advanced ``batch`` steps per frame in a GGUI window."""
+
+    def __init__(self, scene: Scene, out: str, batch: int, max_steps: int):
+        import taichi as ti
+
+        from .render import FrameRenderer
+
+        self.ti = ti
+        self.sim = Simulation(scene)
+        self.scene = scene
+        self.batch, self.max_steps = max(1, int(batch)), int(max_steps)
+        self.out = Path(out)
+        self.out.mkdir(parents=True, exist_ok=True)
+        self.renderer = FrameRenderer(self.sim.nx, self.sim.ny, field=scene.frame_field, crop=scene.frame_crop,
+                                      title=scene.name, backend="fallback")
+        self.solid = self.sim.model.static_types != 0
+        spec = scene.particles
+        self.discs = None if spec is None else {"diameter": spec.diameter, "fixed": spec.fixed}
+        height, width = self.renderer.frame_shape[:2]
+        try:
+            self.window = ti.ui.Window(f"taichi_lbmdem: {scene.name}", (width, height), vsync=False)
+        except Exception as exc:  # GGUI raises plain RuntimeErrors without a display or Vulkan
+            raise ConfigError(f"--gui needs a display with Vulkan ({exc}); run without --gui") from None
+        self.canvas = self.window.get_canvas()
+        self.image = ti.Vector.field(3, ti.f32, shape=(width, height))
+        self.paused = False
+        self.screenshots: list[Path] = []
+
+    def frame(self) -> np.ndarray:
+        sim = self.sim
+        particles = None
+        if self.discs is not None:
+            snap = sim.particles.snapshot()
+            particles = {"x": snap["x"], "y": snap["y"], "angle": snap["angle"], **self.discs}
+        return self.renderer.render(sim.velocity(), self.solid, particles, sim.step_count,
+                                    sim.step_count * self.scene.time_step)
+
+    def handle(self, key: str) -> None:
+        ui = self.ti.ui
+        if key == ui.SPACE:
+            self.paused = not self.paused
+        elif key == "n" and self.paused:
+            self.sim.advance(self.batch)
+        elif key in (ui.UP, ui.DOWN):
+            factor = 1.1 if key == ui.UP else 1 / 1.1
+            model = self.sim.model
+            if model.with_pressure_jump:
+                model.set_pressure_drop(model.pressure_drop() * factor)
+                print(f"pressure drop {model.pressure_drop():.4g}", file=sys.stderr)
+        elif key == "p":
+            self.save_screenshot()
+        elif key == ui.ESCAPE:
+            self.window.running = False
+
+    def save_screenshot(self) -> Path:
+        from .render import write_png
+
+        path = self.out / f"screenshot_{self.sim.step_count:07d}.png"
+        write_png(path, self.frame())
+        self.screenshots.append(path)
+        return path
+
+    def run(self) -> dict:
+        print(KEYS_HELP, file=sys.stderr)
+        while self.window.running and self.sim.step_count < self.max_steps:
+            for event in self.window.get_events(self.ti.ui.PRESS):
+                self.handle(event.key)
+            if not self.paused:
+                self.sim.advance(min(self.batch, self.max_steps - self.sim.step_count))
+            rgb = self.frame()
+            # GGUI images are indexed (x, y) with y up; the frame is (row, column) with row 0 on top
+            self.image.from_numpy(np.ascontiguousarray(rgb[::-1].transpose(1, 0, 2)).astype(np.float32) / 255.0)
+            self.canvas.set_image(self.image)
+            self.window.show()
+        last = self.save_screenshot()
+        self.window.destroy()
+        return {"steps": self.sim.step_count, "screenshots": [str(p) for p in self.screenshots], "last": str(last)}
