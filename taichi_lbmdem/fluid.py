@@ -1,12 +1,13 @@
 """The D2Q9 fluid: static model, dynamic state, and the fused stream-collide step.
 
-Layout and loop structure follow what made Taichi fast on this machine (PERF_NOTES.md):
-populations in structure-of-arrays fields of shape (9, nx, ny) with y contiguous, two buffers
-swapped by reference, one *pull* kernel over the interior in which the outer loop over x is
-parallel and the inner loop over y is serial and wrap-free (so LLVM vectorises it), and a
-second kernel over a short list of special nodes (domain edges, obstacle surfaces) that knows
-about periodic images, pressure jumps and walls. Stored populations are post-collision values;
-one step pulls them along c_i (streaming), closes unknown directions, and collides.
+Layout and loop structure (measured in benchmarks/fluid_mlups.py): populations stored per
+direction as vectors of consecutive nodes along y (see :func:`lanes`), two buffers selected by a
+runtime parity, and one kernel per step whose loops are: the periodic images for the pressure
+jump; the interior, parallel over columns and serial along y one lane vector at a time (the only
+form LLVM vectorises from Taichi here); and a short list of special nodes (domain edges, static
+wall nodes, the moving discs' wall nodes) that knows about periodic images, pressure jumps and
+walls. Stored populations are post-collision values; a step pulls them along c_i (streaming),
+closes the unknown directions and collides.
 """
 
 
@@ -202,9 +203,9 @@ class FluidModel:
     """What stays fixed: geometry, node types, faces, collision, forcing.
 
     solids: optional moving solids (particles): an object with a ``ti.func velocity_at(owner,
-    position)`` giving the rigid velocity of solid ``owner`` at a point. With it, the step
-    records the pre-collision moments every step (for surface-stress integration), and
-    ``step`` leaves the particle surface nodes to the coupling (see coupling.py).
+    position)`` giving the rigid velocity of solid ``owner`` at a point; the coupling
+    (coupling.py) lists the discs' wall nodes each step in ``surface_nodes``, which the
+    special-node loop then closes at the discs' velocity.
     static_solids: optional (mask, owner[, normal]) arrays (nx, ny[, 2]) of fixed grains,
     classified once; normal is the exact outward normal where known (discs).
     surface_capacity: room for the moving solids' wall nodes listed each step.
