@@ -29,6 +29,7 @@ import numpy as np
 import taichi as ti
 import taichi.math as tm
 
+from . import runtime
 from .boundary import NodeType
 from .errors import ConfigError
 from .lattice import CX, CY, Q
@@ -227,6 +228,10 @@ class SurfaceStress:
         tau = geometry.fluid.cfg.tau
         self.omega_visc = 1.0 - 0.5 / tau  # (tau - 1/2)/tau in eq. (5)
         self.inv_2tau = 0.5 / tau
+        # unit normals of the quadrature points, midpoint rule: theta_k = 2 pi (k + 1/2) / N
+        theta = 2.0 * np.pi * (np.arange(config.points) + 0.5) / config.points
+        self.normals = ti.Vector.field(2, float, shape=config.points)
+        self.normals.from_numpy(np.stack([np.cos(theta), np.sin(theta)], axis=1).astype(runtime.numpy_float()))
 
     @ti.func
     def sample(self, drho: ti.template(), vel: ti.template(), pi: ti.template(), point: tm.vec2):
@@ -264,8 +269,7 @@ class SurfaceStress:
             force = tm.vec2(0.0)
             torque = 0.0
             for k in range(n_points):
-                theta = 2.0 * math.pi * (k + 0.5) / n_points
-                n = tm.vec2(ti.cos(theta), ti.sin(theta))
+                n = self.normals[k]
                 rho, j, p2 = self.sample(drho, vel, pi, centre + radius * n)
                 u = j / rho
                 # S = sum_i f_i (c_i - u)(c_i - u) = Pi - rho u u
