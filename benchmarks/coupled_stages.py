@@ -61,7 +61,7 @@ def stage_times(scene_name: str, warmup: int, repeats: int) -> dict:
         "lbm": time_call(fluid_only, repeats, ti.sync),
     }
     results["disc_surfaces"] = time_call(fluid_with_surfaces, repeats, ti.sync) - results["lbm"]
-    results["stress"] = time_call(lambda: coupling.stress_stage(state.f, 1 - state.parity, *fields), repeats, ti.sync)
+    results["stress"] = time_call(lambda: coupling.stress_stage(*fields), repeats, ti.sync)
     results["dem"] = time_call(sim.particles.advance, repeats, ti.sync)
     model.n_surface[None] = surfaces
     return {

@@ -186,7 +186,7 @@ class Coupling:
         self.reconstruct()  # 1. node types from the discs' positions, and their wall-node list
         self.fluid.n_surface[None] = ti.min(self.fluid.n_surface[None], self.fluid.surface_capacity)
         self.fluid.fluid_stages(f, parity, drho, vel, pi)  # 2. LBM, discs' wall nodes at u_sl
-        self.forces.apply(f, parity, drho, vel, pi)  # 3. hydrodynamic force and torque
+        self.forces.apply(drho, vel, pi)  # 3. hydrodynamic force and torque
 
     # one launcher per stage, for timing (benchmarks/coupled_stages.py); step() fuses them
     @ti.kernel
@@ -194,9 +194,8 @@ class Coupling:
         self.reconstruct()
 
     @ti.kernel
-    def stress_stage(self, f: ti.template(), parity: int, drho: ti.template(), vel: ti.template(),
-                     pi: ti.template()):
-        self.forces.apply(f, parity, drho, vel, pi)
+    def stress_stage(self, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+        self.forces.apply(drho, vel, pi)
 
     def step(self, state) -> None:
         """One coupled step: fluid with moving walls, stress integration, then DEM (sub-cycled)."""
@@ -211,9 +210,9 @@ class SurfaceStress:
     """Fluid force and torque by surface-stress integration (Inamuro, Maeba & Ogino 2000).
 
     The force scheme's interface, which other schemes (momentum exchange, partially saturated
-    cells) will share: built from the coupling and a config, and a ``ti.func apply(f, b, drho,
-    vel, pi)`` that writes ``particles.f_hydro`` and ``t_hydro`` of the measured discs from the
-    pre-collision state of the step just taken (b: its input buffer).
+    cells) will share: built from the coupling and a config, and a ``ti.func apply(drho, vel,
+    pi)`` that writes ``particles.f_hydro`` and ``t_hydro`` of the measured discs from the
+    step's recorded pre-collision moments.
     """
 
     kind = CouplingKind.SURFACE_STRESS
@@ -235,8 +234,7 @@ class SurfaceStress:
         self.normals.from_numpy(np.stack([np.cos(theta), np.sin(theta)], axis=1).astype(runtime.numpy_float()))
 
     @ti.func
-    def sample(self, f: ti.template(), b: int, drho: ti.template(), vel: ti.template(), pi: ti.template(),
-               point: tm.vec2):
+    def sample(self, drho: ti.template(), vel: ti.template(), pi: ti.template(), point: tm.vec2):
         """Bilinear interpolation of rho, rho u and Pi (linear in f_i, so the same as interpolating f_i)."""
         x0 = int(ti.floor(point[0]))
         y0 = int(ti.floor(point[1]))
@@ -251,14 +249,14 @@ class SurfaceStress:
             x, y = self.geometry.wrap(x0 + ox, y0 + oy)
             x = ti.min(ti.max(x, 0), self.nx - 1)
             y = ti.min(ti.max(y, 0), self.ny - 1)
-            r, jn, pn = self.geometry.fluid.pre_collision_moments(f, b, drho, vel, pi, x, y)
+            r = 1.0 + drho[x, y]
             rho += w * r
-            j += w * jn
-            p2 += w * pn
+            j += w * r * vel[x, y]
+            p2 += w * pi[x, y]
         return rho, j, p2
 
     @ti.func
-    def apply(self, f: ti.template(), b: int, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+    def apply(self, drho: ti.template(), vel: ti.template(), pi: ti.template()):
         """F = sum_k {sigma.n - rho u [(u - u_p).n]} dS and its moment T (METHOD.md eqs. 5-7)."""
         n_points = ti.static(self.config.points)
         ti.loop_config(serialize=self.serial)
@@ -272,7 +270,7 @@ class SurfaceStress:
             torque = 0.0
             for k in range(n_points):
                 n = self.normals[k]
-                rho, j, p2 = self.sample(f, b, drho, vel, pi, centre + radius * n)
+                rho, j, p2 = self.sample(drho, vel, pi, centre + radius * n)
                 u = j / rho
                 # S = sum_i f_i (c_i - u)(c_i - u) = Pi - rho u u
                 sxx = p2[0] - rho * u[0] * u[0]

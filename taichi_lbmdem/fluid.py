@@ -209,10 +209,8 @@ class FluidModel:
     static_solids: optional (mask, owner[, normal]) arrays (nx, ny[, 2]) of fixed grains,
     classified once; normal is the exact outward normal where known (discs).
     surface_capacity: room for the moving solids' wall nodes listed each step.
-    record_moments: write the pre-collision moments (rho, u, Pi) of the special nodes (edges and
-    wall nodes) every step, for the surface-stress integration, which pulls the moments of the
-    other nodes near a disc from the previous buffer itself (:meth:`pre_collision_moments`);
-    on by default with moving solids. No whole-grid pass is spent on it.
+    record_moments: write the pre-collision moments (rho, u, Pi) every step, as the
+    surface-stress integration needs (on by default with moving solids).
     """
 
     def __init__(self, cfg: FluidConfig, solids=None, static_solids=None, record_moments: bool | None = None,
@@ -335,11 +333,11 @@ class FluidModel:
 
     @ti.func
     def store(self, f: ti.template(), b_in: int, x: int, y: int, g: vec9, out: vec9, drho_node: float,
-              u: tm.vec2, drho: ti.template(), vel: ti.template(), pi: ti.template(), record: ti.template()):
-        """Write post-collision populations and, if ``record``, the pre-collision moments."""
+              u: tm.vec2, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+        """Write post-collision populations; with moving solids also the pre-collision moments."""
         for i in ti.static(range(Q)):
             self.put(f, 1 - b_in, i, x, y, out[i])
-        if ti.static(record):
+        if ti.static(self.record_moments):
             drho[x, y] = drho_node
             vel[x, y] = u
             pi[x, y] = second_moment(g)
@@ -372,7 +370,7 @@ class FluidModel:
         if ti.static(self.has_solids):
             if self.node_type[x, y] == NodeType.SOLID:
                 out = vec9(0.0)
-        self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi, False)
+        self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
 
     @ti.func
     def collide_block(self, f: ti.template(), b_in: int, x: int, j: int, force: tm.vec2, drho: ti.template(),
@@ -388,6 +386,15 @@ class FluidModel:
                 out[i] = ti.select(fluid, out[i], 0.0)
         for i in ti.static(range(Q)):
             f[1 - b_in, i, x, j] = out[i]
+        if ti.static(self.record_moments):
+            pxx = 1.0 / 3.0 + g[1] + g[3] + g[5] + g[6] + g[7] + g[8]
+            pyy = 1.0 / 3.0 + g[2] + g[4] + g[5] + g[6] + g[7] + g[8]
+            pxy = g[5] - g[6] + g[7] - g[8]
+            for l in ti.static(range(self.lanes)):
+                y = j * self.lanes + l
+                drho[x, y] = drho_v[l]
+                vel[x, y] = tm.vec2(ux[l], uy[l])
+                pi[x, y] = tm.vec3(pxx[l], pxy[l], pyy[l])
 
     @ti.func
     def periodic_images(self, f: ti.template(), b: int):
@@ -492,7 +499,7 @@ class FluidModel:
                 g_here[i] = self.get(f, b_in, i, x, y)
             g = inamuro_closure(g, unknown, u_wall, g_here, 0.5 * tm.vec2(self.force))
         out, drho_node, u = self.collision.collide(g, tm.vec2(self.force))
-        self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi, self.record_moments)
+        self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
 
     @ti.func
     def surface_normal(self, x: int, y: int) -> tm.vec2:
@@ -544,30 +551,6 @@ class FluidModel:
     def compute_moments(self, state: FluidState) -> None:
         """Fill state.drho and state.velocity from the current populations."""
         self._moments(state.f, state.parity, state.drho, state.velocity)
-
-    @ti.func
-    def pre_collision_moments(self, f: ti.template(), b: int, drho: ti.template(), vel: ti.template(),
-                              pi: ti.template(), x: int, y: int):
-        """rho, rho u and Pi of the state the last step collided (b: that step's input buffer).
-
-        Interior fluid nodes pull it from buffer b; edge and wall nodes, whose unknown directions
-        the closure filled, read what the step recorded; solid nodes (another disc's interior,
-        where two discs nearly touch) read as fluid at rest.
-        """
-        rho = 1.0
-        j = tm.vec2(0.0)
-        p2 = tm.vec3(1.0 / 3.0, 0.0, 1.0 / 3.0)
-        interior = 0 < x < self.nx - 1 and 0 < y < self.ny - 1
-        if interior and self.node_type[x, y] == NodeType.FLUID:
-            g = self.pull(f, b, x, y)
-            rho = 1.0 + density_deviation(g)
-            j = momentum(g) + 0.5 * tm.vec2(self.force)
-            p2 = second_moment(g)
-        elif self.node_type[x, y] != NodeType.SOLID:
-            rho = 1.0 + drho[x, y]
-            j = rho * vel[x, y]
-            p2 = pi[x, y]
-        return rho, j, p2
 
     def set_pressure_drop(self, dp: float) -> None:
         """Change the pressure drop per period (scenes driven by one); takes effect at the next step."""
