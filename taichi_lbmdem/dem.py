@@ -648,35 +648,14 @@ class DEM:
                     for k in range(ti.min(self.cell_count[c], self.cell_capacity)):
                         j = self.cell_items[c, k]
                         if j != i:
-                            d = self.ps.min_image(self.ps.pos[j] - x_i)
-                            dist2 = d.norm_sqr()
-                            reach = ri + self.ps.radius[j]
-                            if ti.static(mode == self.MODE_CONTACT):
-                                if dist2 < reach * reach:
-                                    dist = ti.sqrt(dist2)
-                                    delta = reach - dist
-                                    f, tq, count = self.touch(i, j, j, d / dist, delta, h, count)
-                                    force += f
-                                    torque += tq
-                            else:
-                                if i < j and dist2 < (reach + gap) * (reach + gap):
-                                    self.record(i, j)
+                            f, tq, count = self.visit(i, j, x_i, ri, gap, h, count, i < j, mode)
+                            force += f
+                            torque += tq
         c_home = home[0] * self.ncy + home[1]
         for k in range(self.fixed_start[c_home], self.fixed_start[c_home + 1]):
-            j = self.fixed_items[k]
-            d = self.ps.min_image(self.ps.pos[j] - x_i)
-            dist2 = d.norm_sqr()
-            reach = ri + self.ps.radius[j]
-            if ti.static(mode == self.MODE_CONTACT):
-                if dist2 < reach * reach:
-                    dist = ti.sqrt(dist2)
-                    n = d / dist
-                    f, tq, count = self.touch(i, j, j, n, reach - dist, h, count)
-                    force += f
-                    torque += tq
-            else:
-                if dist2 < (reach + gap) * (reach + gap):
-                    self.record(ti.min(i, j), ti.max(i, j))
+            f, tq, count = self.visit(i, self.fixed_items[k], x_i, ri, gap, h, count, True, mode)
+            force += f
+            torque += tq
         if ti.static(mode == self.MODE_CONTACT):
             self.ps.f_contact[i] = force
             self.ps.t_contact[i] = torque
@@ -685,6 +664,28 @@ class DEM:
                 self.partner[i, k] = self.new_partner[i, k]
                 self.history[i, k] = self.new_history[i, k]
             self.n_contacts[i] = kept
+
+    @ti.func
+    def visit(self, i: int, j: int, x_i: tm.vec2, ri: float, gap: float, h: float, count: int, listed: bool,
+              mode: ti.template()):
+        """One partner disc j (mobile or fixed) of mobile disc i.
+
+        MODE_CONTACT: the contact force and torque on i if they overlap (zero otherwise) and the
+        updated slot count. MODE_RECORD: the pair (min, max) is appended when closer than
+        r_i + r_j + gap and ``listed`` (so that each pair of mobile discs is listed once).
+        """
+        d = self.ps.min_image(self.ps.pos[j] - x_i)
+        dist2 = d.norm_sqr()
+        reach = ri + self.ps.radius[j]
+        f = tm.vec2(0.0)
+        tq = 0.0
+        if ti.static(mode == self.MODE_CONTACT):
+            if dist2 < reach * reach:
+                dist = ti.sqrt(dist2)
+                f, tq, count = self.touch(i, j, j, d / dist, reach - dist, h, count)
+        elif listed and dist2 < (reach + gap) * (reach + gap):
+            self.record(ti.min(i, j), ti.max(i, j))
+        return f, tq, count
 
     @ti.func
     def record(self, i: int, j: int):
