@@ -58,10 +58,14 @@ def stage_times(scene_name: str, warmup: int, repeats: int) -> dict:
     results = {
         "coupled_step": time_call(lambda: coupling.step(state), repeats, ti.sync),
         "reconstruct": time_call(coupling.reconstruct_stage, repeats, ti.sync),
-        "lbm": time_call(fluid_only, repeats, ti.sync),
+        "moment_requests": time_call(lambda: (coupling.request_moments_stage(1), coupling.request_moments_stage(0)),
+                                     repeats, ti.sync),
     }
+    coupling.request_moments_stage(1)  # the LBM records the moments near the discs, as in the coupled step
+    results["lbm"] = time_call(fluid_only, repeats, ti.sync)
     results["disc_surfaces"] = time_call(fluid_with_surfaces, repeats, ti.sync) - results["lbm"]
     results["stress"] = time_call(lambda: coupling.stress_stage(*fields), repeats, ti.sync)
+    coupling.request_moments_stage(0)
     results["dem"] = time_call(sim.particles.advance, repeats, ti.sync)
     model.n_surface[None] = surfaces
     return {
@@ -98,7 +102,7 @@ def main() -> None:
         "time": time.strftime("%Y-%m-%d %H:%M:%S"),
     }
     (OUT / "coupled_stages.json").write_text(json.dumps({"meta": meta, "scenes": rows}, indent=2))
-    stages = ["coupled_step", "reconstruct", "lbm", "disc_surfaces", "stress", "dem"]
+    stages = ["coupled_step", "reconstruct", "moment_requests", "lbm", "disc_surfaces", "stress", "dem"]
     with open(OUT / "coupled_stages.csv", "w", newline="") as fh:
         writer = csv.writer(fh)
         writer.writerow(["scene", "nx", "ny", "mobile", "wall_nodes", "stage", "microseconds", "fraction_of_step"])

@@ -185,8 +185,10 @@ class Coupling:
     def _fluid_step(self, f: ti.template(), parity: int, drho: ti.template(), vel: ti.template(), pi: ti.template()):
         self.reconstruct()  # 1. node types from the discs' positions, and their wall-node list
         self.fluid.n_surface[None] = ti.min(self.fluid.n_surface[None], self.fluid.surface_capacity)
+        self.forces.request_moments(1)  # the moments the force scheme reads, recorded by 2.
         self.fluid.fluid_stages(f, parity, drho, vel, pi)  # 2. LBM, discs' wall nodes at u_sl
         self.forces.apply(drho, vel, pi)  # 3. hydrodynamic force and torque
+        self.forces.request_moments(0)
 
     # one launcher per stage, for timing (benchmarks/coupled_stages.py); step() fuses them
     @ti.kernel
@@ -196,6 +198,10 @@ class Coupling:
     @ti.kernel
     def stress_stage(self, drho: ti.template(), vel: ti.template(), pi: ti.template()):
         self.forces.apply(drho, vel, pi)
+
+    @ti.kernel
+    def request_moments_stage(self, value: ti.u8):
+        self.forces.request_moments(value)
 
     def step(self, state) -> None:
         """One coupled step: fluid with moving walls, stress integration, then DEM (sub-cycled)."""
@@ -210,9 +216,10 @@ class SurfaceStress:
     """Fluid force and torque by surface-stress integration (Inamuro, Maeba & Ogino 2000).
 
     The force scheme's interface, which other schemes (momentum exchange, partially saturated
-    cells) will share: built from the coupling and a config, and a ``ti.func apply(drho, vel,
-    pi)`` that writes ``particles.f_hydro`` and ``t_hydro`` of the measured discs from the
-    step's recorded pre-collision moments.
+    cells) will share: built from the coupling and a config, a ``ti.func request_moments(value)``
+    that marks (1) or unmarks (0) the lattice blocks whose pre-collision moments it reads, and a
+    ``ti.func apply(drho, vel, pi)`` that writes ``particles.f_hydro`` and ``t_hydro`` of the
+    measured discs from those recorded moments.
     """
 
     kind = CouplingKind.SURFACE_STRESS
@@ -232,6 +239,23 @@ class SurfaceStress:
         theta = 2.0 * np.pi * (np.arange(config.points) + 0.5) / config.points
         self.normals = ti.Vector.field(2, float, shape=config.points)
         self.normals.from_numpy(np.stack([np.cos(theta), np.sin(theta)], axis=1).astype(runtime.numpy_float()))
+        measured_radii = geometry.particles.radius.to_numpy()[geometry.measured.to_numpy()[: self.n_measured]]
+        # the bilinear stencils of the circle R + delta lie within floor(centre) -+ stencil_half_width
+        self.stencil_half_width = int(math.ceil(float(measured_radii.max(initial=0.0)) + config.offset)) + 1
+        self.lanes = geometry.fluid.lanes
+
+    @ti.func
+    def request_moments(self, value: ti.u8):
+        """Mark the lane blocks of every measured disc's stencil box: one node per lane-length
+        step along y (and the box's last row) reaches every block the box overlaps."""
+        half = ti.static(self.stencil_half_width)
+        rows = ti.static((2 * half + self.lanes - 1) // self.lanes + 1)
+        ti.loop_config(serialize=self.serial)
+        for m, a, k in ti.ndrange(self.n_measured, 2 * half + 1, rows):
+            centre = self.particles.pos[self.measured[m]]
+            x = int(ti.floor(centre[0])) - half + a
+            y = int(ti.floor(centre[1])) - half + ti.min(k * self.lanes, 2 * half)
+            self.geometry.fluid.request_moments(x, y, value)
 
     @ti.func
     def sample(self, drho: ti.template(), vel: ti.template(), pi: ti.template(), point: tm.vec2):

@@ -209,8 +209,10 @@ class FluidModel:
     static_solids: optional (mask, owner[, normal]) arrays (nx, ny[, 2]) of fixed grains,
     classified once; normal is the exact outward normal where known (discs).
     surface_capacity: room for the moving solids' wall nodes listed each step.
-    record_moments: write the pre-collision moments (rho, u, Pi) every step, as the
-    surface-stress integration needs (on by default with moving solids).
+    record_moments: write the pre-collision moments (rho, u, Pi) each step where the
+    surface-stress integration reads them (on by default with moving solids): the edge and wall
+    nodes always, the interior lane blocks that the force scheme asks for through
+    :meth:`request_moments` (its stencils), so the cost scales with the discs, not the grid.
     """
 
     def __init__(self, cfg: FluidConfig, solids=None, static_solids=None, record_moments: bool | None = None,
@@ -268,6 +270,8 @@ class FluidModel:
         self.surface_nodes = ti.Vector.field(2, ti.i32, shape=max(int(surface_capacity), 1))
         self.n_surface = ti.field(ti.i32, shape=())
         self.surface_capacity = int(surface_capacity)
+        # lane blocks (x, j) whose moments the force scheme reads this step (1) or not (0)
+        self.moment_blocks = ti.field(ti.u8, shape=(self.nx, self.blocks) if self.record_moments else (1, 1))
         self.image_drho = ti.field(float, shape=(2, self.ny))
         self.image_velocity = ti.Vector.field(2, float, shape=(2, self.ny))
 
@@ -387,14 +391,25 @@ class FluidModel:
         for i in ti.static(range(Q)):
             f[1 - b_in, i, x, j] = out[i]
         if ti.static(self.record_moments):
-            pxx = 1.0 / 3.0 + g[1] + g[3] + g[5] + g[6] + g[7] + g[8]
-            pyy = 1.0 / 3.0 + g[2] + g[4] + g[5] + g[6] + g[7] + g[8]
-            pxy = g[5] - g[6] + g[7] - g[8]
-            for l in ti.static(range(self.lanes)):
-                y = j * self.lanes + l
-                drho[x, y] = drho_v[l]
-                vel[x, y] = tm.vec2(ux[l], uy[l])
-                pi[x, y] = tm.vec3(pxx[l], pxy[l], pyy[l])
+            if self.moment_blocks[x, j] != 0:  # a force stencil reads this block
+                pxx = 1.0 / 3.0 + g[1] + g[3] + g[5] + g[6] + g[7] + g[8]
+                pyy = 1.0 / 3.0 + g[2] + g[4] + g[5] + g[6] + g[7] + g[8]
+                pxy = g[5] - g[6] + g[7] - g[8]
+                for l in ti.static(range(self.lanes)):
+                    y = j * self.lanes + l
+                    drho[x, y] = drho_v[l]
+                    vel[x, y] = tm.vec2(ux[l], uy[l])
+                    pi[x, y] = tm.vec3(pxx[l], pxy[l], pyy[l])
+
+    @ti.func
+    def request_moments(self, x: int, y: int, value: ti.u8):
+        """Ask for the moments of the lane block holding node (x, y) (value 1) or stop asking (0)."""
+        if ti.static(self.periodic_x):
+            x = x % self.nx
+        if ti.static(self.periodic_y):
+            y = y % self.ny
+        if 0 <= x < self.nx and 0 <= y < self.ny:
+            self.moment_blocks[x, y // self.lanes] = value
 
     @ti.func
     def periodic_images(self, f: ti.template(), b: int):

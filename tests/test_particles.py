@@ -175,3 +175,32 @@ def test_small_disc_warns(capsys):
     err = capsys.readouterr().err
     lines = [line for line in err.splitlines() if line.startswith("warning:")]
     assert len(lines) == 1 and "particle 0" in lines[0] and "finer lattice" in lines[0]
+
+
+def test_moments_recorded_only_near_discs_give_the_same_forces():
+    """The LBM records the pre-collision moments only in the lane blocks that the stress stencils
+    read (FluidModel.moment_blocks, marked by SurfaceStress.request_moments). Recording them
+    everywhere (all blocks marked before each step) must give bit-identical forces: a block the
+    marks missed would feed stale moments to the quadrature. A disc crossing both periodic faces
+    diagonally through lane blocks of both kinds (ny = 61 is not a multiple of the lane width)
+    covers the wrapped boxes."""
+    def run(mark_all: bool):
+        scene = Scene("marks", 48, 61, 0.8, body_force=(2e-5, 2e-5))
+        scene.set_initial(1.0, np.broadcast_to([0.05, 0.05], (48, 61, 2)))
+        scene.add_particles([40.0], [52.0], [8.0], [1.0], vx=[0.05], vy=[0.05])
+        sim = Simulation(scene)
+        forces, path = [], []
+        for _ in range(1000):
+            if mark_all:
+                sim.model.moment_blocks.fill(1)
+            sim.advance(1)
+            forces.append(np.concatenate([sim.particles.f_hydro.to_numpy()[0], sim.particles.t_hydro.to_numpy()[:1]]))
+            path.append(sim.particles.pos.to_numpy()[0])
+        return np.array(forces), np.array(path)
+
+    marked, path = run(False)
+    everywhere, _ = run(True)
+    assert np.all(np.isfinite(marked))
+    jumps = np.diff(path, axis=0).min(axis=0)
+    assert jumps[0] < -40 and jumps[1] < -40  # its centre crossed both periodic faces
+    np.testing.assert_array_equal(marked, everywhere)
