@@ -15,6 +15,7 @@ import enum
 import taichi as ti
 import taichi.math as tm
 
+from . import runtime
 from .equilibrium import vec9
 from .lattice import CX, CY, OPP, WEIGHTS, Q
 
@@ -75,6 +76,11 @@ def _slip_residual(unknown: vec9, u_wall: tm.vec2, v: tm.vec2, t: tm.vec2, base:
     return h, dh, d
 
 
+def slip_tolerance() -> float:
+    """|sin| of the angle between h(s) and d(s) at which the slip has converged: a few round-offs."""
+    return 1e-6 if runtime.precision() == 32 else 1e-12
+
+
 @ti.func
 def cross2(a: tm.vec2, b: tm.vec2) -> float:
     return a[0] * b[1] - a[1] * b[0]
@@ -126,12 +132,15 @@ def inamuro_closure(g: vec9, unknown: vec9, u_wall: tm.vec2, g_here: vec9, half_
     d = tm.vec2(0.0)
     for iteration in range(4):
         h, dh, d = _slip_residual(unknown, u_wall, u_wall + s * tangent, tangent, base)
-        if iteration < 3 and solve_slip:
-            slope = cross2(dh, h + d)
-            if ti.abs(slope) > 1e-12:
-                s -= cross2(h, d) / slope
-            if iteration == 2 and not (ti.abs(s) < 1.0):  # no admissible slip (also catches NaN)
-                s = 0.0
+        residual = cross2(h, d)
+        # stop once h(s) and d(s) are parallel to round-off (a flat wall: after one step)
+        if iteration == 3 or not solve_slip or ti.abs(residual) <= ti.static(slip_tolerance()) * h.norm() * d.norm():
+            break
+        slope = cross2(dh, h + d)
+        if ti.abs(slope) > 1e-12:
+            s -= residual / slope
+        if iteration == 2 and not (ti.abs(s) < 1.0):  # no admissible slip (also catches NaN)
+            s = 0.0
     v = u_wall + s * tangent
     hh = h.dot(h)
     rho_dev = 0.0  # rho' - 1 = h.(r - h) / h.h

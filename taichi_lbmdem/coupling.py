@@ -97,10 +97,10 @@ class Coupling:
         self.n_measured = len(measured)
         self.measured = index_field(measured)
         radii = particles.radius.to_numpy()[mobile] if len(mobile) else np.zeros(1)
-        # half-width of the box a disc's nodes can occupy over one step: its covered radius plus one
-        # node of motion (the Mach guard keeps |u| < 1)
-        self.half_box = int(math.ceil(float(radii.max()) + WALL_LAYER_OFFSET)) + 1
-        self.box = 2 * self.half_box + 1
+        # half-widths of the box of a disc's nodes (its covered radius) and of the box they can
+        # have occupied at the last step (plus one node of motion: the Mach guard keeps |u| < 1)
+        self.half_cover = int(math.ceil(float(radii.max()) + WALL_LAYER_OFFSET))
+        self.half_box = self.half_cover + 1
         self.nx, self.ny = fluid.nx, fluid.ny
         self.periodic_x, self.periodic_y = fluid.periodic_x, fluid.periodic_y
         self.static_type = ti.field(ti.u8, shape=(self.nx, self.ny))
@@ -111,14 +111,18 @@ class Coupling:
         # (the same rule as the DEM's schedule); on a GPU they run in parallel.
         self.serial = particles.serial
         self.forces = make_force_scheme(self, stress)
+        # The serial DEM advance runs as the coupled kernel's last loop: one launch per step
+        # (a launch costs as much as the DEM itself on a CPU).
+        self.fused_dem = particles.serial and particles.n_mobile > 0
 
     # ---------------------------------------------------------------- box geometry
     @ti.func
-    def box_node(self, p: int, a: int, b: int):
-        """Node (a, b) of disc p's bounding box, wrapped across periodic faces; valid=False if outside."""
+    def box_node(self, p: int, a: int, b: int, half: ti.template()):
+        """Node (a, b) of a box of half-width ``half`` around disc p, wrapped across periodic
+        faces; valid=False if outside."""
         centre = self.particles.pos[p]
-        x = int(ti.floor(centre[0])) - self.half_box + a
-        y = int(ti.floor(centre[1])) - self.half_box + b
+        x = int(ti.floor(centre[0])) - half + a
+        y = int(ti.floor(centre[1])) - half + b
         valid = True
         if ti.static(self.periodic_x):
             x = x % self.nx
@@ -138,28 +142,50 @@ class Coupling:
 
     # ---------------------------------------------------------------- reconstruction
     @ti.func
+    def forget(self, x: int, y: int):
+        """Back to the static geometry's node type and owner."""
+        self.fluid.node_type[x, y] = self.static_type[x, y]
+        self.fluid.owner[x, y] = self.static_owner[x, y]
+
+    @ti.func
+    def cover_if_inside(self, p: int, x: int, y: int):
+        """Mark node (x, y) SOLID of disc p if it lies within R_p + 1/2 (and is not static solid)."""
+        if self.static_type[x, y] == NodeType.FLUID:
+            r = self.offset_from(p, x, y)
+            if r.dot(r) <= (self.particles.radius[p] + WALL_LAYER_OFFSET) ** 2:
+                self.fluid.node_type[x, y] = ti.cast(NodeType.SOLID, ti.u8)
+                self.fluid.owner[x, y] = p
+
+    @ti.func
     def reconstruct(self):
-        """Node types around every mobile disc from its current position (three passes)."""
-        ti.loop_config(serialize=self.serial)
-        for m, a, b in ti.ndrange(self.n_mobile, self.box, self.box):  # forget the last step's marks
-            x, y, valid = self.box_node(self.mobile[m], a, b)
-            if valid:
-                self.fluid.node_type[x, y] = self.static_type[x, y]
-                self.fluid.owner[x, y] = self.static_owner[x, y]
-        ti.loop_config(serialize=self.serial)
-        for m, a, b in ti.ndrange(self.n_mobile, self.box, self.box):  # inside the disc
-            p = self.mobile[m]
-            x, y, valid = self.box_node(p, a, b)
-            if valid and self.static_type[x, y] == NodeType.FLUID:
-                r = self.offset_from(p, x, y)
-                if r.dot(r) <= (self.particles.radius[p] + WALL_LAYER_OFFSET) ** 2:
-                    self.fluid.node_type[x, y] = ti.cast(NodeType.SOLID, ti.u8)
-                    self.fluid.owner[x, y] = p
+        """Node types around every mobile disc from its current position."""
+        box, cover = ti.static(2 * self.half_box + 1, 2 * self.half_cover + 1)
+        if ti.static(self.serial):
+            # one thread, discs in turn: each forgets its own last nodes and covers its new ones
+            # in one pass (a node another disc covered this step keeps that disc as its owner)
+            ti.loop_config(serialize=True)
+            for m, a, b in ti.ndrange(self.n_mobile, box, box):
+                p = self.mobile[m]
+                x, y, valid = self.box_node(p, a, b, self.half_box)
+                if valid:
+                    if self.fluid.owner[x, y] == p:
+                        self.forget(x, y)
+                    self.cover_if_inside(p, x, y)
+        else:  # in parallel: every disc forgets its last step's box, then every disc covers
+            for m, a, b in ti.ndrange(self.n_mobile, box, box):
+                x, y, valid = self.box_node(self.mobile[m], a, b, self.half_box)
+                if valid:
+                    self.forget(x, y)
+            for m, a, b in ti.ndrange(self.n_mobile, cover, cover):
+                p = self.mobile[m]
+                x, y, valid = self.box_node(p, a, b, self.half_cover)
+                if valid:
+                    self.cover_if_inside(p, x, y)
         self.fluid.n_surface[None] = 0
         ti.loop_config(serialize=self.serial)
-        for m, a, b in ti.ndrange(self.n_mobile, self.box, self.box):  # the surface layer, listed
+        for m, a, b in ti.ndrange(self.n_mobile, cover, cover):  # the surface layer, listed
             p = self.mobile[m]
-            x, y, valid = self.box_node(p, a, b)
+            x, y, valid = self.box_node(p, a, b, self.half_cover)
             if valid and self.fluid.owner[x, y] == p and self.fluid.node_type[x, y] == NodeType.SOLID:
                 exposed = False
                 for i in ti.static(range(1, Q)):
@@ -189,6 +215,9 @@ class Coupling:
         self.fluid.fluid_stages(f, parity, drho, vel, pi)  # 2. LBM, discs' wall nodes at u_sl
         self.forces.apply(drho, vel, pi)  # 3. hydrodynamic force and torque
         self.forces.request_moments(0)
+        if ti.static(self.fused_dem):  # 4.-5. contacts, gravity and buoyancy, Newton-Euler
+            substeps = ti.static(self.particles.n_substeps)
+            self.particles.dem_stage(substeps, ti.static(1.0 / substeps))
 
     # one launcher per stage, for timing (benchmarks/coupled_stages.py); step() fuses them
     @ti.kernel
@@ -208,7 +237,7 @@ class Coupling:
         self._fluid_step(state.f, state.parity, state.drho, state.velocity, state.pi)
         state.swap()
         state.steps_done += 1
-        self.particles.advance()  # 4.-5. contacts, gravity and buoyancy, Newton-Euler
+        self.particles.advance(ran_in_kernel=self.fused_dem)
 
 
 @ti.data_oriented

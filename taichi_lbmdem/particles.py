@@ -389,14 +389,15 @@ class ParticleSystem:
             return self.n_substeps
         return max(1, math.ceil(dt / self.dt_dem - 1e-9))
 
-    def advance(self, dt: float = 1.0) -> None:
+    def advance(self, dt: float = 1.0, ran_in_kernel: bool = False) -> None:
         """Advance the discs by dt (lattice time; 1 = one fluid step) in DEM sub-steps.
 
         Uses the f_hydro, t_hydro currently stored. Serial schedule: one kernel launch; parallel
-        schedule: one launch per sub-step.
+        schedule: one launch per sub-step. ran_in_kernel: the caller's kernel has already run
+        :meth:`dem_stage` for this step (dt = 1); only count the step.
         """
         self.steps_done += 1
-        if self.n_mobile == 0:
+        if self.n_mobile == 0 or ran_in_kernel:
             return
         n_sub = self.substeps_for(dt)
         h = dt / n_sub

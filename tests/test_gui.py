@@ -46,7 +46,7 @@ def test_gui_keys_pause_step_pressure_screenshot_quit(tmp_path):
             pytest.fail("no window appeared: " + err)
         subprocess.run(["xdotool", "windowfocus", window], env=env, check=False)
         for key in ["space", "n", "p", "Up", "space", "p", "Escape"]:
-            time.sleep(0.7)
+            time.sleep(1.2)  # a frame under load can take most of a second
             subprocess.run(["xdotool", "key", key], env=env, check=True)
         _, err = app.communicate(timeout=60)
     finally:

@@ -204,3 +204,26 @@ def test_moments_recorded_only_near_discs_give_the_same_forces():
     jumps = np.diff(path, axis=0).min(axis=0)
     assert jumps[0] < -40 and jumps[1] < -40  # its centre crossed both periodic faces
     np.testing.assert_array_equal(marked, everywhere)
+
+
+def test_serial_and_parallel_reconstruction_agree():
+    """The CPU reconstructs the discs' nodes in one serial pass per disc (forget its own last
+    nodes, cover its new ones); a GPU uses separate parallel passes over the boxes. Both must
+    give the same node types and owners, step after step, for discs whose boxes overlap (three
+    discs 3 nodes apart settling side by side; reference: the parallel passes, exact)."""
+    def build(serial: bool):
+        scene = Scene("pile", 48, 60, 0.8, walls={face: Wall() for face in Face})
+        scene.add_particles([14.0, 25.0, 36.0], [40.0, 38.0, 40.0], [8.0, 8.0, 8.0], [2.5, 2.0, 2.5],
+                            vx=[0.01, -0.02, 0.0], gravity=(0.0, -5e-4))
+        sim = Simulation(scene)
+        sim.coupling.serial = serial  # read at the first compile, which follows
+        return sim
+
+    serial, parallel = build(True), build(False)
+    for _ in range(6):
+        serial.advance(50)
+        parallel.advance(50)
+        np.testing.assert_array_equal(serial.model.node_type.to_numpy(), parallel.model.node_type.to_numpy())
+        np.testing.assert_array_equal(serial.model.owner.to_numpy(), parallel.model.owner.to_numpy())
+    moved = np.hypot(*(serial.particles.pos.to_numpy() - [[14.0, 40.0], [25.0, 38.0], [36.0, 40.0]]).T)
+    assert moved.min() > 0.5  # every disc moved across nodes
