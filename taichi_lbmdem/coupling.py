@@ -67,12 +67,27 @@ class SurfaceStressConfig:
             raise ConfigError(f"stress offset={self.offset} must be >= 1 lattice unit so that the stencil stays out of the disc")
 
 
-def index_field(ids) -> ti.Field:
-    """A Taichi field holding a (possibly empty) list of disc indices."""
-    ids = np.asarray(ids, dtype=np.int32)
-    field = ti.field(ti.i32, shape=max(len(ids), 1))
-    field.from_numpy(ids if len(ids) else np.zeros(1, np.int32))
-    return field
+@ti.data_oriented
+class IndexList:
+    """A list of disc indices in a Taichi field, with room for ``spare`` more appended between
+    steps; kernels loop over ``range(count[None])``."""
+
+    def __init__(self, ids, spare: int = 0):
+        ids = np.asarray(ids, dtype=np.int32)
+        self.ids = ti.field(ti.i32, shape=max(len(ids) + spare, 1))
+        self.count = ti.field(ti.i32, shape=())
+        padded = np.zeros(self.ids.shape[0], np.int32)
+        padded[: len(ids)] = ids
+        self.ids.from_numpy(padded)
+        self.count[None] = len(ids)
+        self.size = len(ids)
+
+    def append(self, i: int) -> None:
+        if self.size >= self.ids.shape[0]:
+            raise ConfigError("no spare slot left in the coupling's disc lists")
+        self.ids[self.size] = i
+        self.size += 1
+        self.count[None] = self.size
 
 
 @ti.func
@@ -92,10 +107,9 @@ class Coupling:
         a scene asks for their drag)."""
         self.fluid = fluid
         self.particles = particles
-        self.n_mobile = len(mobile)
-        self.mobile = index_field(mobile)
-        self.n_measured = len(measured)
-        self.measured = index_field(measured)
+        spare = particles.capacity - particles.n  # discs added later are mobile and measured
+        self.mobile = IndexList(mobile, spare)
+        self.measured = IndexList(measured, spare)
         radii = particles.radius.to_numpy()[mobile] if len(mobile) else np.zeros(1)
         # half-widths of the box of a disc's nodes (its covered radius) and of the box they can
         # have occupied at the last step (plus one node of motion: the Mach guard keeps |u| < 1)
@@ -164,27 +178,27 @@ class Coupling:
             # one thread, discs in turn: each forgets its own last nodes and covers its new ones
             # in one pass (a node another disc covered this step keeps that disc as its owner)
             ti.loop_config(serialize=True)
-            for m, a, b in ti.ndrange(self.n_mobile, box, box):
-                p = self.mobile[m]
+            for m, a, b in ti.ndrange(self.mobile.count[None], box, box):
+                p = self.mobile.ids[m]
                 x, y, valid = self.box_node(p, a, b, self.half_box)
                 if valid:
                     if self.fluid.owner[x, y] == p:
                         self.forget(x, y)
                     self.cover_if_inside(p, x, y)
         else:  # in parallel: every disc forgets its last step's box, then every disc covers
-            for m, a, b in ti.ndrange(self.n_mobile, box, box):
-                x, y, valid = self.box_node(self.mobile[m], a, b, self.half_box)
+            for m, a, b in ti.ndrange(self.mobile.count[None], box, box):
+                x, y, valid = self.box_node(self.mobile.ids[m], a, b, self.half_box)
                 if valid:
                     self.forget(x, y)
-            for m, a, b in ti.ndrange(self.n_mobile, cover, cover):
-                p = self.mobile[m]
+            for m, a, b in ti.ndrange(self.mobile.count[None], cover, cover):
+                p = self.mobile.ids[m]
                 x, y, valid = self.box_node(p, a, b, self.half_cover)
                 if valid:
                     self.cover_if_inside(p, x, y)
         self.fluid.n_surface[None] = 0
         ti.loop_config(serialize=self.serial)
-        for m, a, b in ti.ndrange(self.n_mobile, cover, cover):  # the surface layer, listed
-            p = self.mobile[m]
+        for m, a, b in ti.ndrange(self.mobile.count[None], cover, cover):  # the surface layer, listed
+            p = self.mobile.ids[m]
             x, y, valid = self.box_node(p, a, b, self.half_cover)
             if valid and self.fluid.owner[x, y] == p and self.fluid.node_type[x, y] == NodeType.SOLID:
                 exposed = False
@@ -232,6 +246,11 @@ class Coupling:
     def request_moments_stage(self, value: ti.u8):
         self.forces.request_moments(value)
 
+    def track(self, i: int) -> None:
+        """Disc i was added to the particles (a mobile copy): move it and measure its force."""
+        self.mobile.append(i)
+        self.measured.append(i)
+
     def step(self, state) -> None:
         """One coupled step: fluid with moving walls, stress integration, then DEM (sub-cycled)."""
         self._fluid_step(state.f, state.parity, state.drho, state.velocity, state.pi)
@@ -259,7 +278,7 @@ class SurfaceStress:
         self.config = config
         self.particles = geometry.particles
         self.nx, self.ny = geometry.nx, geometry.ny
-        self.n_measured, self.measured = geometry.n_measured, geometry.measured
+        self.measured = geometry.measured
         self.serial = geometry.serial
         tau = geometry.fluid.cfg.tau
         self.omega_visc = 1.0 - 0.5 / tau  # (tau - 1/2)/tau in eq. (5)
@@ -268,7 +287,7 @@ class SurfaceStress:
         theta = 2.0 * np.pi * (np.arange(config.points) + 0.5) / config.points
         self.normals = ti.Vector.field(2, float, shape=config.points)
         self.normals.from_numpy(np.stack([np.cos(theta), np.sin(theta)], axis=1).astype(runtime.numpy_float()))
-        measured_radii = geometry.particles.radius.to_numpy()[geometry.measured.to_numpy()[: self.n_measured]]
+        measured_radii = geometry.particles.radius.to_numpy()[geometry.measured.ids.to_numpy()[: self.measured.size]]
         # the bilinear stencils of the circle R + delta lie within floor(centre) -+ stencil_half_width
         self.stencil_half_width = int(math.ceil(float(measured_radii.max(initial=0.0)) + config.offset)) + 1
         self.lanes = geometry.fluid.lanes
@@ -280,8 +299,8 @@ class SurfaceStress:
         half = ti.static(self.stencil_half_width)
         rows = ti.static((2 * half + self.lanes - 1) // self.lanes + 1)
         ti.loop_config(serialize=self.serial)
-        for m, a, k in ti.ndrange(self.n_measured, 2 * half + 1, rows):
-            centre = self.particles.pos[self.measured[m]]
+        for m, a, k in ti.ndrange(self.measured.count[None], 2 * half + 1, rows):
+            centre = self.particles.pos[self.measured.ids[m]]
             x = int(ti.floor(centre[0])) - half + a
             y = int(ti.floor(centre[1])) - half + ti.min(k * self.lanes, 2 * half)
             self.geometry.fluid.request_moments(x, y, value)
@@ -313,8 +332,8 @@ class SurfaceStress:
         """F = sum_k {sigma.n - rho u [(u - u_p).n]} dS and its moment T (METHOD.md eqs. 5-7)."""
         n_points = ti.static(self.config.points)
         ti.loop_config(serialize=self.serial)
-        for m in range(self.n_measured):
-            p = self.measured[m]
+        for m in range(self.measured.count[None]):
+            p = self.measured.ids[m]
             radius = self.particles.radius[p] + ti.static(self.config.offset)
             centre = self.particles.pos[p]
             u_p = self.particles.vel[p]

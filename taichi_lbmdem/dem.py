@@ -444,7 +444,12 @@ class DEM:
         mass = ps.mass_np
         radius = 0.5 * ps.diameter_np
         fixed = ps.fixed_np
-        self.law = ContactLaw(params, mass, radius, fixed, has_walls=bool(ps.walls))
+        like = ps.spare_template() if ps.capacity > ps.n else None
+        if like is not None:  # the copies that spare slots will hold meet each other and the template
+            law_mass, law_radius, law_fixed = (np.append(a, a[like]) for a in (mass, radius, fixed))
+        else:
+            law_mass, law_radius, law_fixed = mass, radius, fixed
+        self.law = ContactLaw(params, law_mass, law_radius, law_fixed, has_walls=bool(ps.walls))
         self.n_substeps = self.law.n_substeps
         self.dt = self.law.dt
         self.skin = float(params.skin)
@@ -478,10 +483,10 @@ class DEM:
             d_min = float(ps.diameter_np[mobile].min()) if mobile.any() else d_mob
             # hexagonal packing of the cell widened by one diameter, 50 % slack for overlaps
             dense = (self.wx / d_min + 1.0) * (self.wy / d_min + 1.0) * 2.0 / math.sqrt(3.0)
-            self.cell_capacity = min(math.ceil(1.5 * dense) + 2, max(int(mobile.sum()), 1))
+            self.cell_capacity = min(math.ceil(1.5 * dense) + 2, max(int(mobile.sum()) + ps.capacity - ps.n, 1))
         start, items = self._fixed_lists(ps.pos_np, radius, fixed, r_mob + self.skin)
 
-        n, k = ps.n, self.max_contacts
+        n, k = ps.capacity, self.max_contacts
         self.cell_count = ti.field(ti.i32, shape=self.n_cells)
         self.cell_items = ti.field(ti.i32, shape=(self.n_cells, self.cell_capacity))
         self.fixed_start = ti.field(ti.i32, shape=self.n_cells + 1)
@@ -494,7 +499,7 @@ class DEM:
         self.pos_binned = ti.Vector.field(2, float, shape=n)
         self.rebuild = ti.field(ti.i32, shape=())
         self.overflow = ti.field(ti.i32, shape=())
-        self.pair_capacity = 16 * max(int(mobile.sum()), 1)
+        self.pair_capacity = 16 * max(int(mobile.sum()) + ps.capacity - ps.n, 1)
         self.pair_list = ti.Vector.field(2, ti.i32, shape=self.pair_capacity)
         self.pair_count = ti.field(ti.i32, shape=())
 
@@ -547,7 +552,7 @@ class DEM:
     @ti.func
     def bin_mobile(self):
         """Bin every mobile disc by its centre and remember where it was binned."""
-        for k in range(self.ps.n_mobile):
+        for k in range(self.ps.mobile_count[None]):
             i = self.ps.mobile_ids[k]
             cc = self.cell_coords(self.ps.pos[i])
             c = cc[0] * self.ncy + cc[1]
@@ -704,7 +709,7 @@ class DEM:
         self.clear_cells()
         self.bin_mobile()
         self.pair_count[None] = 0
-        for k in range(self.ps.n_mobile):
+        for k in range(self.ps.mobile_count[None]):
             self.gather(self.ps.mobile_ids[k], gap, 0.0, self.MODE_RECORD)
 
     def pairs_grid(self, gap: float = 0.0) -> set[tuple[int, int]]:

@@ -2,7 +2,9 @@
 
 Keys: space pauses or resumes; n advances one batch while paused; up / down raise or lower the
 pressure drop by 10 % (scenes driven by one); p saves a screenshot (PNG) in the run directory;
-escape (or closing the window) stops. The frames are drawn by the same renderer as the MP4
+escape (or closing the window) stops. A left click adds a mobile disc at rest under the cursor,
+a copy of the scene's first mobile disc (up to SPARE_DISCS of them; refused, with a message, on
+a solid or too close to a disc or wall). The frames are drawn by the same renderer as the MP4
 (its NumPy back end: the window is the only GGUI window of the process) and shown through
 GGUI's canvas, so a display with Vulkan is needed (under Xvfb, the software driver serves).
 """
@@ -18,7 +20,10 @@ from .errors import ConfigError
 from .scene import Scene
 from .simulation import Simulation
 
-KEYS_HELP = "space: pause/resume, n: step, up/down: pressure drop +-10 %, p: screenshot, esc: quit"
+KEYS_HELP = ("space: pause/resume, n: step, up/down: pressure drop +-10 %, p: screenshot, left click: add a disc, "
+             "esc: quit")
+#: Spare particle slots the window allocates for discs added with the mouse.
+SPARE_DISCS = 32
 
 
 class InteractiveRun:
@@ -30,17 +35,17 @@ class InteractiveRun:
         from .render import FrameRenderer
 
         self.ti = ti
-        self.sim = Simulation(scene)
+        self.sim = Simulation(scene, spare_discs=SPARE_DISCS)
         self.scene = scene
         self.batch, self.max_steps = max(1, int(batch)), int(max_steps)
         self.out = Path(out)
         self.out.mkdir(parents=True, exist_ok=True)
+        model = self.sim.model
         self.renderer = FrameRenderer(self.sim.nx, self.sim.ny, field=scene.frame_field, crop=scene.frame_crop,
-                                      title=scene.name, backend="fallback")
-        self.solid = self.sim.model.static_types != 0
-        spec = scene.particles
-        self.discs = None if spec is None else {"diameter": spec.diameter, "fixed": spec.fixed}
+                                      title=scene.name, backend="fallback", periodic=(model.periodic_x, model.periodic_y))
+        self.solid = model.static_types != 0
         height, width = self.renderer.frame_shape[:2]
+        self.frame_size = (width, height)
         try:
             self.window = ti.ui.Window(f"taichi_lbmdem: {scene.name}", (width, height), vsync=False)
         except Exception as exc:  # GGUI raises plain RuntimeErrors without a display or Vulkan
@@ -52,10 +57,7 @@ class InteractiveRun:
 
     def frame(self) -> np.ndarray:
         sim = self.sim
-        particles = None
-        if self.discs is not None:
-            snap = sim.particles.snapshot()
-            particles = {"x": snap["x"], "y": snap["y"], "angle": snap["angle"], **self.discs}
+        particles = None if sim.particles is None else sim.particles.snapshot()
         return self.renderer.render(sim.velocity(), self.solid, particles, sim.step_count,
                                     sim.step_count * self.scene.time_step)
 
@@ -75,6 +77,20 @@ class InteractiveRun:
             self.save_screenshot()
         elif key == ui.ESCAPE:
             self.window.running = False
+        elif key == ui.LMB:
+            self.add_disc_at_cursor()
+
+    def add_disc_at_cursor(self) -> None:
+        """A disc under the mouse: GGUI gives the cursor in [0, 1]^2 of the window, y up."""
+        u, v = self.window.get_cursor_pos()
+        width, height = self.frame_size
+        x, y = self.renderer.lattice_point(u * width, (1.0 - v) * height)
+        try:
+            i = self.sim.add_disc(x, y)
+        except ConfigError as exc:
+            print(f"no disc added: {exc}", file=sys.stderr)
+        else:
+            print(f"added disc {i} at ({x:.1f}, {y:.1f})", file=sys.stderr)
 
     def save_screenshot(self) -> Path:
         from .render import write_png

@@ -98,9 +98,10 @@ class ParticleSystem:
     torque, written by the coupling once per fluid step; f_contact (vec2), t_contact: contact
     force and torque of the last sub-step (not computed for fixed grains); f_body (vec2): gravity
     plus buoyancy; acc_prev (vec2), alpha_prev: the accelerations of the last sub-step.
-    mobile_ids: the indices of the mobile discs.
+    mobile_ids: the indices of the mobile discs, the first ``mobile_count[None]`` of them.
+    Fields have room for ``spare`` more mobile discs, added between steps by :meth:`add_copy`.
 
-    Attributes: n, n_mobile, nx, ny, walls, periodic_x, periodic_y, has_body_force, schedule,
+    Attributes: n, n_mobile (current counts), capacity, nx, ny, walls, periodic_x, periodic_y, has_body_force, schedule,
     n_substeps and dt_dem (sub-steps per fluid step and their length), dem (the
     :class:`~taichi_lbmdem.dem.DEM`: contact law ``dem.law``, grid, contact slots, pair finders).
 
@@ -127,6 +128,7 @@ class ParticleSystem:
         gravity: tuple[float, float] = (0.0, 0.0),
         contact: ContactParams | None = None,
         schedule: str = "auto",
+        spare: int = 0,
     ):
         runtime.precision()  # fails clearly if Taichi is not initialised
         x = _array("x", x, None)
@@ -160,6 +162,7 @@ class ParticleSystem:
             raise ConfigError(f"schedule={schedule!r} is unknown; use auto, serial or parallel")
 
         self.n = n
+        self.capacity = n + max(int(spare), 0)
         self.nx, self.ny = int(nx), int(ny)
         self.walls = _face_names(walls)
         self.periodic_x = "left" not in self.walls
@@ -227,6 +230,7 @@ class ParticleSystem:
         self.serial = schedule == "serial"
 
         # fields
+        n = self.capacity
         self.pos = ti.Vector.field(2, float, shape=n)
         self.vel = ti.Vector.field(2, float, shape=n)
         self.angle = ti.field(float, shape=n)
@@ -244,14 +248,16 @@ class ParticleSystem:
         self.f_body = ti.Vector.field(2, float, shape=n)
         self.acc_prev = ti.Vector.field(2, float, shape=n)  # acceleration of the last sub-step
         self.alpha_prev = ti.field(float, shape=n)  # angular acceleration of the last sub-step
-        self.mobile_ids = ti.field(ti.i32, shape=max(self.n_mobile, 1))
+        self.mobile_ids = ti.field(ti.i32, shape=max(self.n_mobile + self.capacity - self.n, 1))
+        self.mobile_count = ti.field(ti.i32, shape=())
+        n = self.n
 
         # one kernel fills everything (each from_numpy/fill would compile a kernel of its own)
         inv_mass = np.where(fixed, 0.0, 1.0 / mass)
         inv_inertia = np.where(fixed, 0.0, 1.0 / inertia)
         props = np.stack([radius, mass, inertia, inv_mass, inv_inertia, body[:, 0], body[:, 1]], axis=1)
-        mobile_ids = mobile if self.n_mobile else np.zeros(1, np.int32)
-        self._load_static(props.astype(runtime.numpy_float()), fixed.astype(np.int32), mobile_ids)
+        self._load_static(props.astype(runtime.numpy_float()), fixed.astype(np.int32), mobile, 0)
+        self.mobile_count[None] = self.n_mobile
         self.set_state(x=x, y=y, vx=vx, vy=vy, omega=omega, angle=np.zeros(n))
 
         self.contact_params = contact if contact is not None else ContactParams()
@@ -357,9 +363,9 @@ class ParticleSystem:
                 self.dem.clear_cells()
                 self.dem.bin_mobile()
                 self.dem.rebuild[None] = 0
-            for k in range(self.n_mobile):
+            for k in range(self.mobile_count[None]):
                 self.dem.contact_forces(self.mobile_ids[k], h)
-            for k in range(self.n_mobile):
+            for k in range(self.mobile_count[None]):
                 i = self.mobile_ids[k]
                 self.integrate(i, h)
                 self.dem.note_moved(i)
@@ -370,9 +376,9 @@ class ParticleSystem:
         sub-step, so no skin test). Call it at the top level of a kernel, once per sub-step."""
         self.dem.clear_cells()
         self.dem.bin_mobile()
-        for k in range(self.n_mobile):
+        for k in range(self.mobile_count[None]):
             self.dem.contact_forces(self.mobile_ids[k], h)
-        for k in range(self.n_mobile):
+        for k in range(self.mobile_count[None]):
             self.integrate(self.mobile_ids[k], h)
 
     @ti.kernel
@@ -409,21 +415,24 @@ class ParticleSystem:
 
     # ------------------------------------------------------------------ state in and out
     @ti.kernel
-    def _load_static(self, props: ti.types.ndarray(), fixed: ti.types.ndarray(), mobile: ti.types.ndarray()):
-        for i in range(self.n):
-            self.radius[i] = props[i, 0]
-            self.mass[i] = props[i, 1]
-            self.inertia[i] = props[i, 2]
-            self.inv_mass[i] = props[i, 3]
-            self.inv_inertia[i] = props[i, 4]
-            self.f_body[i] = tm.vec2(props[i, 5], props[i, 6])
-            self.fixed[i] = fixed[i]
+    def _load_static(self, props: ti.types.ndarray(), fixed: ti.types.ndarray(), mobile: ti.types.ndarray(),
+                     first: int):
+        """Static properties of discs first, first + 1, ... and their mobile ids (appended)."""
+        for k in range(props.shape[0]):
+            i = first + k
+            self.radius[i] = props[k, 0]
+            self.mass[i] = props[k, 1]
+            self.inertia[i] = props[k, 2]
+            self.inv_mass[i] = props[k, 3]
+            self.inv_inertia[i] = props[k, 4]
+            self.f_body[i] = tm.vec2(props[k, 5], props[k, 6])
+            self.fixed[i] = fixed[k]
         for k in range(mobile.shape[0]):
-            self.mobile_ids[k] = mobile[k]
+            self.mobile_ids[self.mobile_count[None] + k] = mobile[k]
 
     @ti.kernel
     def _load_state(self, state: ti.types.ndarray()):
-        for i in range(self.n):
+        for i in range(state.shape[0]):
             self.pos[i] = tm.vec2(state[i, 0], state[i, 1])
             self.vel[i] = tm.vec2(state[i, 2], state[i, 3])
             self.omega[i] = state[i, 4]
@@ -431,7 +440,7 @@ class ParticleSystem:
 
     @ti.kernel
     def _export(self, out: ti.types.ndarray()):
-        for i in range(self.n):
+        for i in range(out.shape[0]):
             p, v = self.pos[i], self.vel[i]
             f = self.f_hydro[i] + self.f_contact[i]
             out[i, 0], out[i, 1], out[i, 2] = p[0], p[1], self.angle[i]
@@ -477,6 +486,39 @@ class ParticleSystem:
         snap["diameter"] = self.diameter_np.copy()
         snap["fixed"] = self.fixed_np.copy()
         return snap
+
+    def add_copy(self, x: float, y: float) -> int:
+        """Add a mobile disc at rest at (x, y), a copy (size, density) of the first mobile disc,
+        :meth:`spare_template`: the contact law, built with that copy among its pairs, and the
+        coupling's boxes stay valid. Uses a spare slot; returns its index. The caller checks that
+        (x, y) is free."""
+        if self.n >= self.capacity:
+            raise ConfigError(f"no spare particle slot left ({self.capacity} discs); build with more spare slots")
+        like = self.spare_template()
+        if like is None:
+            raise ConfigError("there is no mobile disc to copy")
+        i = self.n
+        props = np.zeros((1, 7))
+        props[0, :5] = [float(self.radius[like]), float(self.mass[like]), float(self.inertia[like]),
+                        float(self.inv_mass[like]), float(self.inv_inertia[like])]
+        props[0, 5:] = self.f_body[like].to_numpy()
+        self._load_static(props.astype(runtime.numpy_float()), np.zeros(1, np.int32), np.array([i], np.int32), i)
+        self.n, self.n_mobile = self.n + 1, self.n_mobile + 1
+        self.mobile_count[None] = self.n_mobile
+        self.pos_np = np.vstack([self.pos_np, [[x, y]]])
+        self.diameter_np = np.append(self.diameter_np, self.diameter_np[like])
+        self.mass_np = np.append(self.mass_np, self.mass_np[like])
+        self.fixed_np = np.append(self.fixed_np, False)
+        snap = self.snapshot()
+        snap["x"][i], snap["y"][i] = x, y
+        snap["vx"][i] = snap["vy"][i] = snap["omega"][i] = snap["angle"][i] = 0.0
+        self.set_state(**{k: snap[k] for k in ("x", "y", "vx", "vy", "omega", "angle")})
+        return i
+
+    def spare_template(self) -> int | None:
+        """The disc that spare slots copy: the first mobile one (None without mobile discs)."""
+        mobile = np.flatnonzero(~self.fixed_np[: self.capacity])
+        return int(mobile[0]) if len(mobile) else None
 
     def check(self) -> None:
         """Raise if a capacity was exceeded since the start (contact slots or grid cells)."""

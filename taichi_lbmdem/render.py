@@ -135,6 +135,26 @@ def disc_shapes(particles: dict | None, crop: Crop, pixels_per_node: int) -> lis
     ]
 
 
+def periodic_images(particles: dict | None, nx: int, ny: int, periodic: tuple[bool, bool]) -> dict | None:
+    """The discs plus, along periodic axes, the image of every disc that crosses the period's
+    edge (shifted by -+ the period), so that a disc leaving on one side is drawn entering on the
+    other."""
+    if particles is None or not any(periodic) or len(particles["x"]) == 0:
+        return particles
+    out = {k: np.asarray(particles[k]) for k in ("x", "y", "diameter", "angle", "fixed")}
+    for key, length, wraps in (("x", nx, periodic[0]), ("y", ny, periodic[1])):
+        if not wraps:
+            continue
+        coord, radius = out[key].astype(float), 0.5 * out["diameter"].astype(float)
+        # the panel spans -1/2 .. n - 1/2 (node centres at the pixel centres)
+        shift = np.where(coord - radius < -0.5, length, np.where(coord + radius > length - 0.5, -length, 0.0))
+        crossing = shift != 0.0
+        images = {k: v[crossing] for k, v in out.items()}
+        images[key] = coord[crossing] + shift[crossing]
+        out = {k: np.concatenate([out[k], images[k]]) for k in out}
+    return out
+
+
 # ---------------------------------------------------------------------------------------------
 # Back ends: background (H, W, 3) uint8, top row first, plus shapes -> panel of the same shape
 
@@ -457,17 +477,19 @@ class FrameRenderer:
     symmetric, or max |u|) and keeps it for all later frames, so frames are comparable.
     backend: "auto" (GGUI if it starts, else the NumPy fallback, with one note on stderr),
     "ggui" (error if unavailable) or "fallback". The ``backend`` attribute says which one runs.
+    periodic: (along x, along y): discs crossing a periodic edge are also drawn at their image.
     """
 
     def __init__(self, nx: int, ny: int, *, field: Field = "vy", crop: Crop | None = None,
                  pixels_per_node: int = 4, vmax: float | None = None, title: str = "",
-                 backend: Backend = "auto"):
+                 backend: Backend = "auto", periodic: tuple[bool, bool] = (False, False)):
         if field not in FIELD_LABELS:
             raise ValueError(f"field={field!r}: use 'vy' or 'speed'")
         if int(pixels_per_node) < 1:
             raise ValueError(f"pixels_per_node={pixels_per_node} must be >= 1")
         self.nx, self.ny, self.field, self.title = int(nx), int(ny), field, title
         self.crop = resolve_crop(self.nx, self.ny, crop)
+        self.periodic = (bool(periodic[0]), bool(periodic[1]))
         self.pixels_per_node = int(pixels_per_node)
         self.vmax = float(vmax) if vmax is not None else None
         x0, x1, y0, y1 = self.crop
@@ -488,6 +510,15 @@ class FrameRenderer:
         """(left, top) pixel of the panel inside the frame."""
         return self.layout.panel_left, self.layout.panel_top
 
+    def lattice_point(self, column: float, row: float) -> tuple[float, float]:
+        """The lattice position (x, y) drawn at a frame pixel (column from the left, row from the
+        top); the inverse of where discs are drawn."""
+        x0, _, y0, _ = self.crop
+        p = self.pixels_per_node
+        left, top = self.panel_origin
+        height = self.layout.panel_height
+        return x0 + (column - left) / p - 0.5, y0 + (height - (row - top)) / p - 0.5
+
     def render(self, velocity: np.ndarray, solid: np.ndarray | None = None, particles: dict | None = None,
                step: int = 0, time: float = 0.0) -> np.ndarray:
         """One frame (H, W, 3) uint8 of the velocity (nx, ny, 2), the solid nodes (nx, ny) bool and
@@ -504,6 +535,7 @@ class FrameRenderer:
             colours[np.asarray(solid, bool)[x0:x1, y0:y1]] = SOLID_NODE
         p = self.pixels_per_node
         background = np.repeat(np.repeat(colours.transpose(1, 0, 2)[::-1], p, axis=0), p, axis=1)
+        particles = periodic_images(particles, self.nx, self.ny, self.periodic)
         panel = self._canvas.draw(background, disc_shapes(particles, self.crop, p))
         return self.layout.compose(panel, stamp(step, time, self.title), self._colour_bar())
 

@@ -169,7 +169,8 @@ class FrameOutput:
         self.solid = sim.model.static_types != 0  # static solids; discs are drawn as discs
         self.fields = FieldRecorder(path, self.solid, scene.frame_crop)
         self.renderer = FrameRenderer(sim.nx, sim.ny, field=scene.frame_field, crop=scene.frame_crop,
-                                      title=scene.name) if scene.video else None
+                                      title=scene.name, periodic=(sim.model.periodic_x, sim.model.periodic_y),
+                                      ) if scene.video else None
         self.video = VideoWriter(path / "animation.mp4") if scene.video else None
         spec = scene.particles
         self.discs = None if spec is None else {"diameter": spec.diameter, "fixed": spec.fixed}

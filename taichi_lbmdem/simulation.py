@@ -19,11 +19,14 @@ class Simulation:
     """Owns the fluid model (static) and state (dynamic) built from a :class:`Scene`.
 
     Read-outs (NumPy, float64) are computed on demand and cached until the next step.
+    spare_discs: room for that many more mobile discs, added between steps by :meth:`add_disc`
+    (the interactive mode's mouse clicks); fields and loops are sized for them from the start.
     """
 
-    def __init__(self, scene: Scene):
+    def __init__(self, scene: Scene, spare_discs: int = 0):
         scene.validate()
         self.scene = scene
+        self.spare_discs = int(spare_discs)
         self.nx, self.ny = scene.fluid.nx, scene.fluid.ny
         self.particles = None
         self.coupling = None
@@ -44,7 +47,7 @@ class Simulation:
         self.particles = ParticleSystem(
             spec.x, spec.y, spec.diameter, spec.density, spec.fixed, spec.vx, spec.vy, spec.omega,
             nx=self.nx, ny=self.ny, walls=walls, fluid_density=spec.fluid_density, gravity=spec.gravity,
-            contact=spec.contact,
+            contact=spec.contact, spare=self.spare_discs if (~spec.fixed).any() else 0,
         )
         grains = np.flatnonzero(spec.fixed)
         mobile = np.flatnonzero(~spec.fixed)
@@ -55,12 +58,49 @@ class Simulation:
         measured = np.flatnonzero(~spec.fixed | spec.fixed_forces)
         self.model = FluidModel(scene.fluid, solids=self.particles if len(mobile) else None,
                                 static_solids=(mask, owner, normal), record_moments=len(measured) > 0,
-                                surface_capacity=surface_capacity(spec.diameter[mobile] / 2 + WALL_LAYER_OFFSET))
+                                surface_capacity=surface_capacity(self._mobile_radii(spec, mobile) + WALL_LAYER_OFFSET))
         if len(measured):
             self.coupling = Coupling(self.model, self.particles, mobile, measured, spec.stress or SurfaceStressConfig())
             self._step = self.coupling.step
         else:
             self._step = self.model.step
+
+    def _mobile_radii(self, spec, mobile) -> np.ndarray:
+        """Radii of the mobile discs, the spare slots counted as the largest (copies of one)."""
+        radii = spec.diameter[mobile] / 2
+        if len(mobile) and self.particles.capacity > self.particles.n:
+            radii = np.append(radii, np.full(self.particles.capacity - self.particles.n, radii.max()))
+        return radii
+
+    def add_disc(self, x: float, y: float) -> int:
+        """Add a mobile disc at rest at (x, y), a copy of the first mobile disc, between steps.
+
+        Refused (ConfigError) where it would overlap a disc, a grain or a wall, or without a spare
+        slot. The fluid nodes it covers lose their fluid at the next step (the covered area's
+        mass), as when a solid is inserted into a fluid. Returns the disc's index."""
+        ps = self.particles
+        if ps is None or self.coupling is None or ps.n_mobile == 0:
+            raise ConfigError("this scene has no mobile discs to copy; add discs in the scene file")
+        radius = 0.5 * float(ps.diameter_np[ps.spare_template()])
+        for axis, (value, length, periodic) in enumerate(((x, self.nx, ps.periodic_x), (y, self.ny, ps.periodic_y))):
+            if not periodic and not radius <= value <= length - 1.0 - radius:
+                raise ConfigError(f"a disc of radius {radius:g} at {'xy'[axis]}={value:.1f} would cross a wall; click further inside")
+        if self.model.node_type.to_numpy()[int(round(x)) % self.nx, int(round(y)) % self.ny] != 0:
+            raise ConfigError(f"({x:.1f}, {y:.1f}) is inside a solid; click on the fluid")
+        snap = ps.snapshot()
+        dx, dy = snap["x"] - x, snap["y"] - y
+        if ps.periodic_x:
+            dx -= self.nx * np.round(dx / self.nx)
+        if ps.periodic_y:
+            dy -= self.ny * np.round(dy / self.ny)
+        gap = np.hypot(dx, dy) - 0.5 * snap["diameter"] - radius
+        if gap.min() < 1.0:
+            k = int(np.argmin(gap))
+            raise ConfigError(f"a disc at ({x:.1f}, {y:.1f}) would overlap particle {k}; click at least one node clear of it")
+        i = ps.add_copy(x, y)
+        self.coupling.track(i)
+        self._cache.clear()
+        return i
 
     @property
     def step_count(self) -> int:

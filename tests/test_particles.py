@@ -227,3 +227,33 @@ def test_serial_and_parallel_reconstruction_agree():
         np.testing.assert_array_equal(serial.model.owner.to_numpy(), parallel.model.owner.to_numpy())
     moved = np.hypot(*(serial.particles.pos.to_numpy() - [[14.0, 40.0], [25.0, 38.0], [36.0, 40.0]]).T)
     assert moved.min() > 0.5  # every disc moved across nodes
+
+
+def test_disc_added_into_a_spare_slot_moves_as_one_built_in():
+    """Simulation.add_disc (the --gui mouse click) puts a copy of a mobile disc into a spare slot
+    between steps. Added before the first step it must give the same motion as the same disc
+    present from the start (reference: that run; tolerance 1e-12). Refusals: overlapping a disc,
+    crossing a wall, no spare slot left."""
+    def scene():
+        s = Scene("add", 50, 60, 0.8, walls={face: Wall() for face in Face})
+        return s
+
+    built = scene()
+    built.add_particles([18.0, 32.0], [40.0, 44.0], [8.0, 8.0], [2.0, 2.0], gravity=(0.0, -2e-4))
+    reference = Simulation(built)
+    grown_scene = scene()
+    grown_scene.add_particles([18.0], [40.0], [8.0], [2.0], gravity=(0.0, -2e-4))
+    grown = Simulation(grown_scene, spare_discs=1)
+    assert grown.add_disc(32.0, 44.0) == 1
+    for words, xy in ((["overlap", "particle 1"], (30.0, 40.0)), (["wall"], (2.0, 30.0))):
+        with pytest.raises(ConfigError) as err:
+            grown.add_disc(*xy)
+        assert all(w in str(err.value) for w in words), str(err.value)
+    with pytest.raises(ConfigError, match="spare"):
+        grown.add_disc(25.0, 15.0)
+    reference.advance(300)
+    grown.advance(300)
+    a, b = reference.particles.snapshot(), grown.particles.snapshot()
+    for key in ("x", "y", "vx", "vy", "omega"):
+        np.testing.assert_allclose(b[key], a[key], rtol=0, atol=1e-12)
+    assert a["y"][1] < 43.5  # the added disc settles

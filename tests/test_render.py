@@ -325,3 +325,23 @@ def test_cli_writes_figures_and_reports_bad_input(tmp_path, capsys):
     assert main(["fig4", str(tmp_path / "missing"), "--steps", "1000", "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and "frames.npz" in err[0]
+
+
+def test_disc_crossing_a_periodic_edge_is_drawn_on_both_sides(backend):
+    """Along a periodic axis a disc leaving on one side is drawn entering on the other: its
+    image at x - nx carries the same fill (pixel checks); without periodicity it is clipped.
+    lattice_point inverts the drawing: the pixel of a lattice point maps back to it."""
+    nx, ny = 40, 20
+    velocity, solid = shear_state(nx, ny)
+    particles = discs(x=[38.5], y=[10.0], diameter=[8.0], angle=[math.pi / 2], fixed=[False])
+    wrapped = FrameRenderer(nx, ny, backend=backend, periodic=(True, False)).render(velocity, solid, particles)
+    renderer = FrameRenderer(nx, ny, backend=backend)
+    clipped = renderer.render(velocity, solid, particles)
+    image_side = (1.0, 9.0)  # inside the image at x = -1.5, below the rotation line
+    assert pixel(wrapped, renderer, *image_side) == MOBILE_FILL
+    assert pixel(clipped, renderer, *image_side) != MOBILE_FILL
+    assert pixel(wrapped, renderer, 37.0, 9.0) == MOBILE_FILL == pixel(clipped, renderer, 37.0, 9.0)
+    left, top = renderer.panel_origin
+    p = renderer.pixels_per_node
+    x, y = renderer.lattice_point(left + (12.0 + 0.5) * p, top + ny * p - (7.0 + 0.5) * p)
+    assert x == pytest.approx(12.0) and y == pytest.approx(7.0)
