@@ -102,6 +102,7 @@ class ParticleSystem:
     Fields have room for ``spare`` more mobile discs, added between steps by :meth:`add_copy`.
 
     Attributes: n, n_mobile (current counts), capacity, nx, ny, walls, periodic_x, periodic_y, has_body_force, schedule,
+    contacts_possible (False for a lone mobile disc without walls or grains: no contact pass),
     n_substeps and dt_dem (sub-steps per fluid step and their length), dem (the
     :class:`~taichi_lbmdem.dem.DEM`: contact law ``dem.law``, grid, contact slots, pair finders).
 
@@ -262,8 +263,11 @@ class ParticleSystem:
 
         self.contact_params = contact if contact is not None else ContactParams()
         self.dem = DEM(self, self.contact_params)
-        self.n_substeps = self.dem.n_substeps
-        self.dt_dem = self.dem.dt
+        # No walls, no grains and room for one mobile disc only: nothing to touch, so no contact
+        # pass and no sub-cycling (one integration step per fluid step).
+        self.contacts_possible = bool(self.walls) or bool(fixed.any()) or self.n_mobile + self.capacity - self.n >= 2
+        self.n_substeps = self.dem.n_substeps if self.contacts_possible else 1
+        self.dt_dem = self.dem.dt if self.contacts_possible else 1.0
         self.steps_done = 0
 
     # ------------------------------------------------------------------ geometry
@@ -359,12 +363,13 @@ class ParticleSystem:
         self.dem.rebuild[None] = 1
         ti.loop_config(serialize=True)
         for _ in range(n_sub):
-            if self.dem.rebuild[None] != 0:
-                self.dem.clear_cells()
-                self.dem.bin_mobile()
-                self.dem.rebuild[None] = 0
-            for k in range(self.mobile_count[None]):
-                self.dem.contact_forces(self.mobile_ids[k], h)
+            if ti.static(self.contacts_possible):
+                if self.dem.rebuild[None] != 0:
+                    self.dem.clear_cells()
+                    self.dem.bin_mobile()
+                    self.dem.rebuild[None] = 0
+                for k in range(self.mobile_count[None]):
+                    self.dem.contact_forces(self.mobile_ids[k], h)
             for k in range(self.mobile_count[None]):
                 i = self.mobile_ids[k]
                 self.integrate(i, h)
@@ -374,10 +379,11 @@ class ParticleSystem:
     def dem_substep(self, h: float):
         """Parallel schedule: one sub-step as parallel loops over cells and discs (re-binning every
         sub-step, so no skin test). Call it at the top level of a kernel, once per sub-step."""
-        self.dem.clear_cells()
-        self.dem.bin_mobile()
-        for k in range(self.mobile_count[None]):
-            self.dem.contact_forces(self.mobile_ids[k], h)
+        if ti.static(self.contacts_possible):
+            self.dem.clear_cells()
+            self.dem.bin_mobile()
+            for k in range(self.mobile_count[None]):
+                self.dem.contact_forces(self.mobile_ids[k], h)
         for k in range(self.mobile_count[None]):
             self.integrate(self.mobile_ids[k], h)
 

@@ -257,3 +257,24 @@ def test_disc_added_into_a_spare_slot_moves_as_one_built_in():
     for key in ("x", "y", "vx", "vy", "omega"):
         np.testing.assert_allclose(b[key], a[key], rtol=0, atol=1e-12)
     assert a["y"][1] < 43.5  # the added disc settles
+
+
+def test_lone_disc_without_partners_skips_the_contact_pass_and_advects():
+    """A single mobile disc in a fully periodic box has nothing to touch: no contact pass and one
+    DEM step per fluid step (model no more than the scene needs); with a wall it sub-cycles.
+    Physics check: a neutrally buoyant disc in a uniform stream, moving with it, stays at the
+    stream speed (Galilean invariance). It does only approximately: the moving staircase wall
+    and the refill make it run ahead by 0.22 % after 400 steps (D = 8), at most 0.77 % over
+    2000 steps, 0.56 % at D = 16 (not a resolution error). Tolerance 1 % of U; |v_y| 1e-3 U."""
+    speed = 0.04
+    scene = Scene("lone", 40, 40, 0.8)
+    scene.set_initial(1.0, np.broadcast_to([speed, 0.0], (40, 40, 2)))
+    scene.add_particles([20.0], [20.0], [8.0], [1.0], vx=[speed])
+    sim = Simulation(scene)
+    assert not sim.particles.contacts_possible and sim.particles.n_substeps == 1
+    sim.advance(400)
+    snap = sim.particles.snapshot()
+    assert snap["vx"][0] == pytest.approx(speed, rel=0.01) and abs(snap["vy"][0]) < 1e-3 * speed
+    walled = Scene("walled", 40, 41, 0.8, walls={Face.BOTTOM: Wall(), Face.TOP: Wall()})
+    walled.add_particles([20.0], [20.0], [8.0], [1.0])
+    assert Simulation(walled).particles.contacts_possible and Simulation(walled).particles.n_substeps > 1
