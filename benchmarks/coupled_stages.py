@@ -16,6 +16,8 @@ import os
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 OUT = ROOT / "benchmarks" / "out"
 
@@ -32,6 +34,28 @@ def time_call(fn, repeats: int, sync) -> float:
         sync()
         best = min(best, (time.perf_counter() - t0) / repeats)
     return best
+
+
+def fused_tasks(step, repeats: int) -> dict:
+    """The coupled kernel's offloaded tasks, timed by Taichi's kernel profiler (mean per step);
+    named ``task_<index>_<kind>`` in kernel order: the serial reconstruction (with the moment
+    requests), the interior LBM (preceded by the periodic images in pressure-driven scenes), the
+    special nodes (edges, static and disc walls), then serial stress integration with the DEM."""
+    import taichi as ti
+
+    ti.profiler.clear_kernel_profiler_info()
+    for _ in range(repeats):
+        step()
+    ti.sync()
+    prog = ti.lang.impl.get_runtime().prog
+    prog.sync_kernel_profiler()
+    prog.update_kernel_profiler()
+    times: dict[str, list[float]] = {}
+    for record in prog.get_kernel_profiler_records():
+        if "_fluid_step" in record.name:
+            times.setdefault("task_" + record.name.split("_kernel_")[-1], []).append(record.kernel_time * 1e-3)
+    # the median of the calls: robust to the other jobs of a shared machine
+    return {name: float(np.median(t)) for name, t in sorted(times.items(), key=lambda kv: int(kv[0].split("_")[1]))}
 
 
 def stage_times(scene_name: str, warmup: int, repeats: int) -> dict:
@@ -62,10 +86,12 @@ def stage_times(scene_name: str, warmup: int, repeats: int) -> dict:
                                      repeats, ti.sync),
     }
     coupling.request_moments_stage(1)  # the LBM records the moments near the discs, as in the coupled step
+    marked = model.moment_blocks.to_numpy()[1:-1, 1:-1]  # the lane blocks the vector loop handles
     results["lbm"] = time_call(fluid_only, repeats, ti.sync)
     results["disc_surfaces"] = time_call(fluid_with_surfaces, repeats, ti.sync) - results["lbm"]
     results["stress"] = time_call(lambda: coupling.stress_stage(*fields), repeats, ti.sync)
     coupling.request_moments_stage(0)
+    results.update(fused_tasks(lambda: coupling.step(state), repeats))
     results["dem"] = time_call(sim.particles.advance, repeats, ti.sync)
     model.n_surface[None] = surfaces
     return {
@@ -76,6 +102,15 @@ def stage_times(scene_name: str, warmup: int, repeats: int) -> dict:
         "wall_nodes": int(surfaces),
         "dem_substeps": sim.particles.n_substeps,
         "stress_points": coupling.forces.config.points,
+        # which physics the scene switched on: the stages that exist for it
+        "physics": {
+            "fixed_grains_static": int(sim.particles.fixed_np.sum()),
+            "discs_reconstructed": coupling.mobile.size,
+            "discs_stress_integrated": coupling.measured.size,
+            "gravity_buoyancy": sim.particles.has_body_force,
+            "contact_pass": sim.particles.contacts_possible,
+            "moment_blocks_recorded": float(marked.mean()) if marked.size else 0.0,
+        },
         "microseconds": {k: 1e6 * v for k, v in results.items()},
     }
 
@@ -90,7 +125,7 @@ def main() -> None:
     args = parser.parse_args()
     from taichi_lbmdem import runtime
 
-    runtime.init("cpu", args.fp, threads=args.threads)
+    runtime.init("cpu", args.fp, threads=args.threads, profile=True)
     load_before = os.getloadavg()
     rows = [stage_times(name, args.warmup, args.repeats) for name in args.scenes.split(",")]
     OUT.mkdir(parents=True, exist_ok=True)
@@ -122,7 +157,7 @@ def main() -> None:
                     ]
                 )
     for row in rows:
-        print(row["scene"], {k: round(v, 1) for k, v in row["microseconds"].items()})
+        print(row["scene"], {k: round(v, 1) for k, v in row["microseconds"].items()}, row["physics"])
     print("load", meta["load_before"], meta["load_after"])
 
 

@@ -64,15 +64,18 @@ def _slip_residual(unknown: vec9, u_wall: tm.vec2, v: tm.vec2, t: tm.vec2, base:
     h = tm.vec2(0.0)
     dh = tm.vec2(0.0)
     d = base
+    vv, vt = v.dot(v), v.dot(t)
     for i in ti.static(range(Q)):
-        c = tm.vec2(CX[i], CY[i])
-        cv = c.dot(v)
-        p = 1.0 + 3.0 * cv + 4.5 * cv * cv - 1.5 * v.dot(v)
-        dp = 3.0 * c.dot(t) + 9.0 * cv * c.dot(t) - 3.0 * v.dot(t)
-        weight = WEIGHTS[i] * unknown[i]
-        h += weight * p * (c - u_wall)
-        dh += weight * dp * (c - u_wall)
-        d -= weight * (p - 1.0) * (c - u_wall)
+        if unknown[i] != 0.0:  # typically 3 of 9: skip the known directions' terms
+            c = tm.vec2(CX[i], CY[i])
+            cv = c.dot(v)
+            ct = c.dot(t)
+            p = 1.0 + 3.0 * cv + 4.5 * cv * cv - 1.5 * vv
+            dp = 3.0 * ct + 9.0 * cv * ct - 3.0 * vt
+            lever = WEIGHTS[i] * (c - u_wall)
+            h += p * lever
+            dh += dp * lever
+            d -= (p - 1.0) * lever
     return h, dh, d
 
 

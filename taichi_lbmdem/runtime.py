@@ -23,12 +23,14 @@ class Arch(str, enum.Enum):
 _state: dict = {}
 
 
-def init(arch: str = "cpu", fp: int = 32, threads: int | None = None, debug: bool = False) -> None:
+def init(arch: str = "cpu", fp: int = 32, threads: int | None = None, debug: bool = False,
+         profile: bool = False) -> None:
     """Initialise Taichi once for this process.
 
     arch: "cpu", "gpu", "cuda" or "vulkan". fp: 32 or 64 bits for all fields and kernels.
     threads: CPU worker threads (default: all cores). A second call with the same settings is a
     no-op; with different settings it is an error, since Taichi fields cannot change precision.
+    profile: Taichi's kernel profiler, per offloaded task (benchmarks/coupled_stages.py).
     """
     import taichi as ti
 
@@ -38,7 +40,7 @@ def init(arch: str = "cpu", fp: int = 32, threads: int | None = None, debug: boo
         raise ConfigError(f"--arch {arch!r} is unknown; use one of: {', '.join(a.value for a in Arch)}") from None
     if fp not in (32, 64):
         raise ConfigError(f"--fp {fp} is unknown; use 32 or 64")
-    wanted = (arch_enum, fp, threads, debug)
+    wanted = (arch_enum, fp, threads, debug, profile)
     if _state.get("settings") == wanted:
         return
     if "settings" in _state:
@@ -59,6 +61,7 @@ def init(arch: str = "cpu", fp: int = 32, threads: int | None = None, debug: boo
         debug=debug,
         log_level=ti.WARN,
         offline_cache=True,
+        kernel_profiler=profile,
     )
     if threads:
         kwargs["cpu_max_num_threads"] = int(threads)
