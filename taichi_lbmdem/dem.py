@@ -54,6 +54,12 @@ from .errors import ConfigError
 #: Reserved partner ids of the four wall planes in the contact slots (disc ids are >= 0).
 WALL_IDS = {"left": -1, "right": -2, "bottom": -3, "top": -4}
 
+#: An explicit DEM step must resolve an impact: at most t_c / MIN_SUBSTEPS_PER_CONTACT. Above it
+#: the scheme can be linearly stable (h < dt_critical) and still gain energy in an impact (the
+#: onset falls within one sub-step): benchmarks/stability.py measured restitution 1.02-1.76 for an
+#: asked 0.9 at h omega_n = 1.05-1.66 (t_c/h = 3.0-1.9), and none above 0.96 at t_c/h >= 3.8.
+MIN_SUBSTEPS_PER_CONTACT = 4
+
 #: The smallest restitution the linear dashpot without tension can produce (critical damping
 #: gives e -> exp(-2) = 0.135; see :func:`restitution_no_tension`).
 MIN_RESTITUTION = 0.15
@@ -193,7 +199,7 @@ class ContactParams:
     # numerics
     substeps: int | None = None
     """DEM sub-steps per fluid step; None derives ceil(1/dt_dem) from ``contact_resolution``.
-    An explicit value above the stability limit is refused."""
+    An explicit value whose step exceeds min(stability limit, t_c/4) is refused."""
     contact_resolution: int = 20
     """Sub-steps per contact duration: dt_dem <= t_c / contact_resolution (t_c of the lightest pair)."""
     skin: float = 0.25
@@ -312,21 +318,25 @@ class ContactLaw:
         self.dt_max = min(t_c, t_t) / int(params.contact_resolution)
         self.dt_critical = min(critical_step(omega_n, self.zeta_n), critical_step(omega_t, self.zeta_t))
         auto = max(1, math.ceil(1.0 / self.dt_max - 1e-9))
+        # the largest safe step: linearly stable and resolving the impact (MIN_SUBSTEPS_PER_CONTACT)
+        self.dt_safe = min(self.dt_critical, min(t_c, t_t) / MIN_SUBSTEPS_PER_CONTACT)
         if params.substeps is None:
-            if 1.0 / auto > self.dt_critical:
+            if 1.0 / auto > self.dt_safe:
                 raise ConfigError(
                     f"contact contact_resolution={params.contact_resolution} gives an unstable DEM step "
-                    f"(1/{auto} > {self.dt_critical:.4g}); use contact_resolution >= 20"
+                    f"(1/{auto} > {self.dt_safe:.4g}); use contact_resolution >= 20"
                 )
             self.n_substeps = auto
         else:
             s = int(params.substeps)
-            if 1.0 / s > self.dt_critical:
-                minimum = math.ceil(1.0 / self.dt_critical + 1e-9)
+            if 1.0 / s > self.dt_safe:
+                minimum = math.ceil(1.0 / self.dt_safe - 1e-9)
+                minimum += 1.0 / minimum > self.dt_safe
                 raise ConfigError(
-                    f"contact substeps={s} is unstable: dt_dem = 1/{s} exceeds the stability limit "
-                    f"{self.dt_critical:.4g} of the stiffest contact (k_n={self.kn:.4g}, m_eff={m_eff_min:.4g}); "
-                    f"use substeps >= {minimum} (or leave it unset: {auto} from contact_resolution)"
+                    f"contact substeps={s} is unstable: dt_dem = 1/{s} exceeds the safe step {self.dt_safe:.4g} "
+                    f"(stability limit {self.dt_critical:.4g}, t_c/{MIN_SUBSTEPS_PER_CONTACT} = "
+                    f"{min(t_c, t_t) / MIN_SUBSTEPS_PER_CONTACT:.4g}) of the stiffest contact (k_n={self.kn:.4g}, "
+                    f"m_eff={m_eff_min:.4g}); use substeps >= {minimum} (or leave it unset: {auto} from contact_resolution)"
                 )
             self.n_substeps = s
         self.dt = 1.0 / self.n_substeps

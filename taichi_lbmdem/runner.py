@@ -11,7 +11,7 @@ from .errors import DivergenceError
 from .lattice import CS2
 from .output import ParticleRecorder, RunDirectory
 from .scene import Scene
-from .simulation import Simulation
+from .simulation import MAX_PARTICLE_SPEED, Simulation
 
 
 class Progress:
@@ -44,7 +44,13 @@ class Progress:
 
 
 def check_state(sim: Simulation, max_mach: float) -> None:
-    """Stability guards: NaN, negative density, Mach number."""
+    """Stability guards: NaN, negative density, Mach number, particle speed.
+
+    Thresholds: rho > 0 at every fluid node; max |u| / c_s <= ``max_mach`` (the scene's, 0.5 by
+    default); |u| + |Omega| R <= MAX_PARTICLE_SPEED (0.25, simulation.py) for every mobile disc.
+    They run every ``output_every`` steps, before the row is written, so that no row of
+    timeseries.csv holds a state that failed them (benchmarks/stability.py checks this).
+    """
     step = sim.step_count
     mass = sim.mass()
     if not math.isfinite(mass):
@@ -58,6 +64,15 @@ def check_state(sim: Simulation, max_mach: float) -> None:
             step,
             f"Mach number {mach:.3g} > max_mach {max_mach:g} (max |u| = {sim.max_speed():.3g})",
             "lower the driving (pressure drop, force, wall speed) or raise tau",
+        )
+    speed, k = sim.max_particle_speed()
+    if not speed <= MAX_PARTICLE_SPEED:
+        what = "NaN in the particle state" if not math.isfinite(speed) else \
+            f"particle speed {speed:.3g} > {MAX_PARTICLE_SPEED:g} lattice units per step"
+        raise DivergenceError(
+            step,
+            f"{what} (particle {k}, |u| + |omega| R)",
+            "lower the driving (gravity, pressure drop, initial velocity) or use a finer time step",
         )
 
 

@@ -118,6 +118,27 @@ class Simulation:
     def min_density(self) -> float:
         return float(self.density()[self.fluid_mask].min())
 
+    def max_particle_speed(self) -> tuple[float, int]:
+        """(largest |u| + |Omega| R over the mobile discs, its index); (0, -1) without mobile discs."""
+        if self.particles is None:
+            return 0.0, -1
+        if "particle_speed" not in self._cache:
+            spec = self.scene.particles
+            mobile = np.flatnonzero(~spec.fixed)
+            if len(mobile) == 0:
+                self._cache["particle_speed"] = (0.0, -1)
+            else:
+                v = self.particles.vel.to_numpy().astype(np.float64)[mobile]
+                w = self.particles.omega.to_numpy().astype(np.float64)[mobile]
+                speed = np.hypot(v[:, 0], v[:, 1]) + np.abs(w) * spec.diameter[mobile] / 2
+                if not np.all(np.isfinite(speed)):
+                    k = int(np.flatnonzero(~np.isfinite(speed))[0])
+                    self._cache["particle_speed"] = (float("nan"), int(mobile[k]))
+                else:
+                    k = int(np.argmax(speed))
+                    self._cache["particle_speed"] = (float(speed[k]), int(mobile[k]))
+        return self._cache["particle_speed"]
+
 
 #: Below this diameter [lattice units] a mobile disc's wall layer and stress circle are too coarse:
 #: the drag error, 0.6 % at D = 16 and 3.5 % at D = 10 (Faxen settling test), grows fast below.
@@ -126,6 +147,13 @@ MIN_RESOLVED_DIAMETER = 6.0
 #: step, no added-mass correction) is unstable. Measured with a D = 10 disc rising in a closed box
 #: (tau = 1): stable over 3000 steps at 0.3, 0.5 and 1; NaN within 300 steps at 0.1.
 MIN_DENSITY_RATIO = 0.3
+#: Above this speed [lattice units per step] of any point of a mobile disc (|u| + |Omega| R) the
+#: moving-wall reconstruction breaks down. Measured (benchmarks/stability.py, section "speed": a
+#: D = 8 disc, rho_s = 100, pushed through fluid at rest, tau = 0.8): bounded up to 0.25 (fluid
+#: speed next to the disc = disc speed, min rho 0.79); at 0.3 the fluid next to the disc overshoots
+#: to 0.51, at 0.35-0.4 to 0.7-1.0 with min rho 0.2; at 0.45 NaN within 20 steps. The refill also
+#: assumes less than one node of motion per step (coupling.Coupling.half_box).
+MAX_PARTICLE_SPEED = 0.25
 
 
 def check_disc_resolution(spec, mobile) -> None:
@@ -139,6 +167,14 @@ def check_disc_resolution(spec, mobile) -> None:
             f"particle {k}: density ratio rho_s/rho_f = {np.min(ratio):.3g} is below {MIN_DENSITY_RATIO}, where the "
             "explicit fluid-force coupling is unstable; use denser discs (density >= "
             f"{MIN_DENSITY_RATIO * spec.fluid_density:g})"
+        )
+    speed = np.hypot(spec.vx[mobile], spec.vy[mobile]) + np.abs(spec.omega[mobile]) * spec.diameter[mobile] / 2
+    if np.max(speed) > MAX_PARTICLE_SPEED:
+        k = int(mobile[np.argmax(speed)])
+        raise ConfigError(
+            f"particle {k}: initial speed |u| + |omega| R = {np.max(speed):.3g} exceeds MAX_PARTICLE_SPEED = "
+            f"{MAX_PARTICLE_SPEED:g} lattice units per step, where the moving-wall reconstruction breaks down; "
+            f"start slower (vx, vy, omega) or use a finer time step"
         )
     small = spec.diameter[mobile] < MIN_RESOLVED_DIAMETER
     if small.any():

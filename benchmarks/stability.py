@@ -1,0 +1,613 @@
+"""Stability maps: where the fluid, the DEM and the coupling stay bounded, and what stops them.
+
+Each section sweeps a few parameters on small grids and classifies every point:
+
+- ``stable``: ran to the end, bounded (the runner's guards never fired);
+- ``guard:<check>``: stopped by a guard of runner.check_state (NaN, negative density, Mach,
+  particle speed) with status "diverged";
+- ``refused:<parameter>``: refused before the run (ConfigError);
+- ``nan_escaped``: a non-finite value reached timeseries.csv (must never happen).
+
+Sections (``--only`` picks some; default all):
+
+- ``cavity``: lid-driven cavity (33^2), tau - 1/2 from 5e-4 to 1 against the lid speed U;
+- ``porous``: scenes/porous.py (fewer fines, 1500 steps), tau against the pressure drop dp1;
+- ``dem``: one disc hitting a wall, no fluid: contact stiffness k_n against the DEM step h, for
+  two restitutions; measured restitution against the asked one, and what the constructor does
+  with substeps = 1/h;
+- ``density``: a D = 10 disc rising or settling in a closed box, density ratio 0.1 ... 10;
+- ``speed``: a heavy D = 8 disc pushed through fluid at rest at 0.01 ... 0.5 nodes per step;
+- ``gap``: a disc driven at constant speed onto a wall and onto a fixed disc: hydrodynamic force
+  against the gap, with the lubrication theory;
+- ``resolution``: a fixed disc of D = 2 ... 12 in a periodic box: drag against the momentum balance.
+
+    python benchmarks/stability.py [--only cavity,dem] [--threads 1] [--fp 64]
+
+Writes benchmarks/out/stability_<section>.csv and .json, and assets/stability_<section>.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import os
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+OUT = ROOT / "benchmarks" / "out"
+ASSETS = ROOT / "assets"
+CS = 1.0 / math.sqrt(3.0)
+MACH_LIMIT = 0.5  # the scenes' default max_mach
+
+
+# ------------------------------------------------------------------------------ common
+def read_timeseries(path: Path) -> list[dict]:
+    with open(path) as fh:
+        return [{k: float(v) for k, v in row.items()} for row in csv.DictReader(fh)]
+
+
+def guard_kind(message: str) -> str:
+    for key, name in (("NaN in the particle", "particle_nan"), ("NaN", "nan"), ("negative density", "density"),
+                      ("Mach", "mach"), ("particle speed", "particle_speed")):
+        if key in message:
+            return name
+    return "other"
+
+
+def run_classified(scene, steps: int) -> dict:
+    """Run a scene through the real runner (guards on) in a scratch directory and classify it."""
+    from taichi_lbmdem.errors import ConfigError
+    from taichi_lbmdem.runner import run
+
+    tmp = Path(tempfile.mkdtemp(prefix="stab_"))
+    try:
+        try:
+            summary = run(scene, str(tmp / "run"), steps=steps, quiet=True)
+        except ConfigError as exc:
+            return {"cls": "refused", "message": str(exc), "steps": 0}
+        rows = read_timeseries(tmp / "run" / "timeseries.csv")
+        finite = all(math.isfinite(v) for row in rows for v in row.values())
+        last = rows[-1] if rows else {}
+        out = {"steps": summary.get("steps", 0), "message": summary.get("message", ""), "rows": len(rows),
+               "rows_finite": finite, "max_speed": last.get("max_speed", float("nan")),
+               "mass_change": (last["mass"] / rows[0]["mass"] - 1) if rows else float("nan"),
+               "peak_speed": max((r["max_speed"] for r in rows), default=float("nan")), "last_row": last}
+        if not finite:
+            out["cls"] = "nan_escaped"
+        elif summary["status"] == "ok":
+            out["cls"] = "stable"
+        else:
+            out["cls"] = "guard:" + guard_kind(summary.get("message", ""))
+        return out
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def write(name: str, rows: list[dict], meta: dict) -> None:
+    OUT.mkdir(parents=True, exist_ok=True)
+    keys = []
+    for r in rows:
+        keys += [k for k in r if k not in keys]
+    with open(OUT / f"stability_{name}.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=keys)
+        w.writeheader()
+        w.writerows(rows)
+    (OUT / f"stability_{name}.json").write_text(json.dumps({**meta, "rows": rows}, indent=2, default=float))
+
+
+STYLE = {
+    "stable": dict(marker="o", color="tab:green", label="stable (bounded to the end)"),
+    "guard:nan": dict(marker="X", color="tab:red", label="guard: NaN in the populations"),
+    "guard:density": dict(marker="v", color="tab:purple", label="guard: negative density"),
+    "guard:mach": dict(marker="^", color="tab:orange", label="guard: Mach > max_mach"),
+    "guard:particle_speed": dict(marker="s", color="tab:brown", label="guard: particle speed"),
+    "guard:particle_nan": dict(marker="P", color="tab:red", label="guard: NaN in the particles"),
+    "refused": dict(marker="D", color="tab:gray", label="refused at construction (ConfigError)"),
+    "nan_escaped": dict(marker="*", color="black", label="NaN escaped into the files (bug)"),
+}
+
+
+def plt_module():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def scatter_classes(ax, xs, ys, classes):
+    for cls, style in STYLE.items():
+        sel = [i for i, c in enumerate(classes) if c == cls]
+        if sel:
+            ax.scatter([xs[i] for i in sel], [ys[i] for i in sel], s=60, marker=style["marker"], color=style["color"],
+                       label=style["label"], zorder=3, edgecolors="k", linewidths=0.4)
+
+
+# ------------------------------------------------------------------------------ 1a. cavity
+CAVITY_N = 33
+CAVITY_TAUS = [0.5 + d for d in np.geomspace(5e-4, 1.0, 8)]
+CAVITY_U = [0.02, 0.05, 0.1, 0.2, 0.28, 0.35]
+
+
+def cavity_scene(tau: float, lid: float, n: int = CAVITY_N, steps: int = 3000):
+    from taichi_lbmdem.scene import Face, Scene, Wall
+
+    walls = {Face.LEFT: Wall(), Face.RIGHT: Wall(), Face.BOTTOM: Wall(), Face.TOP: Wall((lid, 0.0))}
+    scene = Scene("cavity", n, n, tau, steps=steps, walls=walls, output_every=100)
+    c = n // 2
+    scene.add_diagnostic("centre_u", lambda sim: float(sim.velocity()[c, c, 0]))
+    return scene
+
+
+def section_cavity(args) -> None:
+    rows = []
+    steps = 3000
+    for tau in CAVITY_TAUS:
+        for lid in CAVITY_U:
+            t0 = time.perf_counter()
+            res = run_classified(cavity_scene(tau, lid, steps=steps), steps)
+            res.pop("last_row", None)
+            nu = (tau - 0.5) / 3
+            rows.append({"tau": tau, "nu": nu, "lid_speed": lid, "grid_reynolds": lid / nu,
+                         "reynolds": lid * (CAVITY_N - 1) / nu, **res, "seconds": time.perf_counter() - t0})
+            print(f"cavity tau={tau:.5f} U={lid}: {res['cls']} at step {res['steps']} {res['message'][:80]}", flush=True)
+    write("cavity", rows, {"n": CAVITY_N, "steps": steps, "max_mach": MACH_LIMIT})
+    plt = plt_module()
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    x = [r["tau"] - 0.5 for r in rows]
+    y = [r["lid_speed"] for r in rows]
+    scatter_classes(ax, x, y, [r["cls"] for r in rows])
+    nus = np.geomspace(3e-4, 1.2, 50)
+    ax.axhline(MACH_LIMIT * CS, color="tab:orange", ls="--", label=f"Mach guard: U = {MACH_LIMIT} c_s = {MACH_LIMIT * CS:.3f}")
+    for re_g, ls in ((1.0, ":"), (10.0, "-.")):
+        ax.plot(nus, re_g * nus / 3, ls=ls, color="k", lw=1, label=f"grid Reynolds U dx / nu = {re_g:g}")
+    stable = [r for r in rows if r["cls"] == "stable"]
+    if stable:  # the measured edge: the smallest tau - 1/2 that was stable at each U
+        edge = {}
+        for r in stable:
+            edge[r["lid_speed"]] = min(edge.get(r["lid_speed"], 9.0), r["tau"] - 0.5)
+        us = sorted(edge)
+        ax.plot([edge[u] for u in us], us, color="tab:green", lw=2, alpha=0.5, label="measured edge (smallest stable tau)")
+    ax.axhspan(0, MACH_LIMIT * CS, xmin=0, xmax=1, color="tab:green", alpha=0.04)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlim(3e-4, 1.5)
+    ax.set_ylim(0.01, 0.5)
+    ax.set_xlabel("tau - 1/2  (nu = (tau - 1/2)/3) [lattice units]")
+    ax.set_ylabel("lid speed U [lattice units per step]")
+    ax.set_title(f"lid-driven cavity {CAVITY_N}^2, {steps} steps, BGK: stability map")
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(ASSETS / "stability_cavity.png", dpi=110)
+
+
+# ------------------------------------------------------------------------------ 1b. porous
+POROUS_TAUS = [0.5 + d for d in (0.003, 0.02, 0.15, 1.0)]
+POROUS_DP = [2e-3, 8e-3, 3e-2, 1e-1]
+
+
+def porous_scene(tau: float, dp1: float, steps: int):
+    from taichi_lbmdem.loader import build_scene
+
+    scene, _ = build_scene(str(ROOT / "scenes" / "porous.py"),
+                           [f"tau={tau!r}", f"dp1={dp1!r}", "fines=8", f"steps={steps}", "output_every=100",
+                            "frame_every=0", "stress_points=50"])
+    return scene
+
+
+def section_porous(args) -> None:
+    rows = []
+    steps = 1500
+    for tau in POROUS_TAUS:
+        for dp in POROUS_DP:
+            t0 = time.perf_counter()
+            res = run_classified(porous_scene(tau, dp, steps), steps)
+            res.pop("last_row", None)
+            nu = (tau - 0.5) / 3
+            rows.append({"tau": tau, "nu": nu, "dp1": dp, **res, "seconds": time.perf_counter() - t0})
+            print(f"porous tau={tau:.4f} dp1={dp}: {res['cls']} at {res['steps']} peak u {res['peak_speed']:.3g} "
+                  f"{res['message'][:80]}", flush=True)
+    write("porous", rows, {"steps": steps, "fines": 8, "max_mach": MACH_LIMIT})
+    plt = plt_module()
+    fig, ax = plt.subplots(figsize=(8, 5.5))
+    x = [r["tau"] - 0.5 for r in rows]
+    scatter_classes(ax, x, [r["dp1"] for r in rows], [r["cls"] for r in rows])
+    # Mach line: in Stokes flow u_max = C dp / nu; C fitted on the stable points
+    fits = [r["peak_speed"] * r["nu"] / r["dp1"] for r in rows if r["cls"] == "stable" and r["peak_speed"] > 0]
+    if fits:
+        c = float(np.median(fits))
+        nus = np.geomspace(5e-4, 1.0, 50) / 3
+        ax.plot(nus * 3, MACH_LIMIT * CS * nus / c, "--", color="tab:orange",
+                label=f"Mach guard if u_max = C dp/nu (C = {c:.3g} fitted on stable points)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("tau - 1/2 [lattice units]")
+    ax.set_ylabel("pressure drop dp1 per period [lattice pressure]")
+    ax.set_title(f"porous scene (350 x 100, 8 fines), {steps} steps: stability map")
+    ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(ASSETS / "stability_porous.png", dpi=110)
+
+
+# ------------------------------------------------------------------------------ 2. DEM
+DEM_STIFFNESS = [1.0, 10.0, 100.0, 1e3, 1e4, 1e5]
+DEM_SUBSTEPS = [1, 2, 3, 4, 6, 8, 12, 16, 24, 32, 48, 64, 96, 128, 256, 512]
+DEM_RESTITUTIONS = [0.9, 0.3]
+
+
+def impact_restitution(ps, h: float, v: float, radius: float, t_c: float) -> tuple[float, float]:
+    """Drop the disc on the bottom wall with sub-step h (the real kernel, any h); returns
+    (measured restitution, largest overlap / R). nan if it never left the wall within 10 t_c."""
+    y0 = radius + 0.5 * v
+
+    def reset():  # a clean start: no contact history, no remembered acceleration
+        for field in (ps.acc_prev, ps.alpha_prev, ps.f_contact, ps.t_contact):
+            field.fill(0.0)
+        ps.set_state(x=[10.0], y=[10.0], vx=[0.0], vy=[0.0], omega=[0.0])
+        ps._advance(2, 0.01)  # out of contact: the wall's slot is dropped
+        for field in (ps.acc_prev, ps.alpha_prev, ps.f_contact, ps.t_contact):
+            field.fill(0.0)
+
+    reset()
+    ps.set_state(x=[10.0], y=[y0], vx=[0.0], vy=[-v], omega=[0.0])
+    per_chunk = max(1, int(math.ceil(0.25 * t_c / h)))
+    t, t_end = 0.0, 0.5 / v + 10 * t_c
+    deepest = 0.0
+    while t < t_end:
+        ps._advance(per_chunk, h)
+        t += per_chunk * h
+        s = ps.snapshot()
+        y, vy = float(s["y"][0]), float(s["vy"][0])
+        if not (math.isfinite(y) and math.isfinite(vy)):
+            return float("inf"), float("inf")
+        deepest = max(deepest, (radius - y) / radius)
+        if y > radius and vy > 0:
+            return vy / v, deepest
+        if deepest > 1.0:
+            return float("inf"), deepest
+    return float("nan"), deepest
+
+
+def section_dem(args) -> None:
+    from taichi_lbmdem.dem import ContactParams
+    from taichi_lbmdem.errors import ConfigError
+    from taichi_lbmdem.particles import ParticleSystem
+
+    R, rho, v = 2.0, 2.0, 0.01
+    rows = []
+    for e in DEM_RESTITUTIONS:
+        for k in DEM_STIFFNESS:
+            contact = ContactParams(restitution=e, friction=0.0, stiffness=k)
+            ps = ParticleSystem([10.0], [R + 1.0], [2 * R], [rho], nx=20, ny=20, walls=("left", "right", "bottom", "top"),
+                                contact=contact)
+            law = ps.dem.law
+            m = float(ps.mass_np[0])
+            t_c = law.contact_time(m)
+            omega_n = math.sqrt(k / m)
+            # the constructor's answer at the edge: substeps just below the safe minimum is refused
+            s_min = math.ceil(1.0 / law.dt_safe - 1e-9)
+            s_min += 1.0 / s_min > law.dt_safe
+            refusal = ""
+            if s_min > 1:
+                try:
+                    ParticleSystem([10.0], [R + 1.0], [2 * R], [rho], nx=20, ny=20,
+                                   walls=("left", "right", "bottom", "top"),
+                                   contact=ContactParams(restitution=e, friction=0.0, stiffness=k, substeps=s_min - 1))
+                    refusal = "ACCEPTED (bug)"
+                except ConfigError as exc:
+                    refusal = str(exc)
+            for s in DEM_SUBSTEPS + [law.n_substeps]:
+                h = 1.0 / s
+                refused = h > law.dt_safe  # the rule of ContactLaw (checked at the edge above)
+                e_meas, overlap = impact_restitution(ps, h, v, R, t_c)
+                if not math.isfinite(e_meas) and not math.isnan(e_meas):
+                    outcome = "unstable"
+                elif math.isnan(e_meas):
+                    outcome = "stuck"
+                elif e_meas > 1.0 + 1e-6:
+                    outcome = "energy_growth"
+                elif abs(e_meas / e - 1) <= 0.02:
+                    outcome = "accurate"
+                else:
+                    outcome = "inaccurate"
+                rows.append({"restitution": e, "stiffness": k, "mass": m, "omega_n": omega_n, "t_contact": t_c,
+                             "substeps": s, "h": h, "h_omega": h * omega_n, "h_per_tc": h / t_c,
+                             "dt_critical": law.dt_critical, "dt_safe": law.dt_safe, "auto_substeps": law.n_substeps, "auto": s == law.n_substeps,
+                             "refused": refused, "refusal": refusal, "e_measured": e_meas, "max_overlap_over_R": overlap,
+                             "outcome": outcome})
+            print(f"dem e={e} k={k:g}: auto substeps {law.n_substeps}, dt_crit {law.dt_critical:.4g}, "
+                  f"auto e={rows[-1]['e_measured']:.4f}", flush=True)
+    write("dem", rows, {"radius": R, "density": rho, "impact_speed": v})
+    plt = plt_module()
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5.2), sharey=True)
+    colours = {"accurate": "tab:green", "inaccurate": "gold", "energy_growth": "tab:red", "unstable": "black",
+               "stuck": "tab:blue"}
+    names = {"accurate": "|e_meas/e - 1| <= 2 %", "inaccurate": "bounded, e off by > 2 %",
+             "energy_growth": "e_meas > 1 (energy grows)", "unstable": "blow-up", "stuck": "never left the wall"}
+    for ax, e in zip(axes, DEM_RESTITUTIONS):
+        sel = [r for r in rows if r["restitution"] == e and not r["auto"]]
+        for outcome, col in colours.items():
+            for refused in (False, True):
+                pts = [r for r in sel if r["outcome"] == outcome and r["refused"] == refused]
+                if pts:
+                    ax.scatter([r["stiffness"] for r in pts], [r["h"] for r in pts], color=col,
+                               marker="x" if refused else "o", s=50 if refused else 40, zorder=3,
+                               label=f"{names[outcome]}{' (refused if asked)' if refused else ''}")
+        auto = [r for r in rows if r["restitution"] == e and r["auto"]]
+        ks = [r["stiffness"] for r in auto]
+        ax.plot(ks, [r["dt_critical"] for r in auto], "r:", label="linear stability limit h_crit (dem.critical_step)")
+        ax.plot(ks, [r["dt_safe"] for r in auto], "r-", lw=2,
+                label="refusal: h > min(h_crit, t_c/4) (ConfigError naming substeps)")
+        ax.plot(ks, [r["h"] for r in auto], "g-", marker="*", ms=10,
+                label="automatic sub-step t_c / 20 (e measured " +
+                      ", ".join(f"{r['e_measured']:.3f}" for r in auto) + ")")
+        ax.axhline(1.0, color="gray", lw=0.8, ls=":")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("normal stiffness k_n [force per unit depth / dx] (disc D = 4, rho_s = 2, on a wall)")
+        ax.set_title(f"asked restitution e = {e}")
+        ax.legend(fontsize=6, loc="lower left")
+    axes[0].set_ylabel("DEM sub-step h = 1 / substeps [fluid steps]")
+    fig.suptitle("DEM: explicit contact integration, stiffness vs sub-step (x: refused when asked as substeps)")
+    fig.tight_layout()
+    fig.savefig(ASSETS / "stability_dem.png", dpi=110)
+
+
+# ------------------------------------------------------------------------------ 3a. density ratio
+DENSITY_RATIOS = [0.1, 0.2, 0.3, 0.5, 0.7, 0.9, 1.0, 2.0, 5.0, 10.0]
+
+
+def density_scene(ratio: float, steps: int, g: float = 1e-5):
+    from taichi_lbmdem.scene import Face, Scene, Wall
+
+    nx, ny = 41, 81
+    scene = Scene("density", nx, ny, 1.0, steps=steps, walls={f: Wall() for f in Face}, output_every=100)
+    y0 = 25.0 if ratio < 1 else 55.0
+    scene.add_particles([20.0], [y0], [10.0], [ratio], gravity=(0.0, -g))
+    scene.add_diagnostic("disc_vy", lambda sim: float(sim.particles.vel.to_numpy()[0, 1]))
+    scene.add_diagnostic("disc_y", lambda sim: float(sim.particles.pos.to_numpy()[0, 1]))
+    return scene
+
+
+def section_density(args) -> None:
+    from taichi_lbmdem import simulation
+
+    rows = []
+    steps = 3000
+    saved = simulation.MIN_DENSITY_RATIO
+    for ratio in DENSITY_RATIOS:
+        # the real refusal first; then the same run with the refusal lifted, to see what it prevents
+        refused = ratio < saved
+        if refused:
+            simulation.MIN_DENSITY_RATIO = 0.0
+        try:
+            res = run_classified(density_scene(ratio, steps), steps)
+        finally:
+            simulation.MIN_DENSITY_RATIO = saved
+        last = res.pop("last_row", {})
+        vy = last.get("disc_vy", float("nan")) if res["cls"] == "stable" else float("nan")
+        rows.append({"density_ratio": ratio, "refused_by_default": refused, **res, "terminal_vy": vy,
+                     "speed_per_excess": vy / (ratio - 1.0) if ratio != 1.0 else float("nan")})
+        print(f"density {ratio}: {res['cls']} vy {vy:.3g} {res['message'][:80]}", flush=True)
+    ref = next((r["speed_per_excess"] for r in rows if r["density_ratio"] == 2.0), float("nan"))
+    for r in rows:
+        r["drift_vs_linear"] = r["speed_per_excess"] / ref - 1.0
+    write("density", rows, {"steps": steps, "g": 1e-5, "tau": 1.0, "D": 10, "box": [41, 81],
+                            "min_density_ratio": saved})
+    plt = plt_module()
+    fig, ax = plt.subplots(figsize=(8, 5))
+    x = [r["density_ratio"] for r in rows if r["density_ratio"] != 1.0]
+    y = [abs(r["speed_per_excess"]) if math.isfinite(r["speed_per_excess"]) else abs(ref) * 0.5
+         for r in rows if r["density_ratio"] != 1.0]
+    classes = [("refused" if r["refused_by_default"] and r["cls"] == "stable" else r["cls"])
+               for r in rows if r["density_ratio"] != 1.0]
+    scatter_classes(ax, x, y, classes)
+    for xx, yy, r in zip(x, y, [r for r in rows if r["density_ratio"] != 1.0]):
+        if r["refused_by_default"]:
+            ax.annotate(f"refused; lifted: {r['cls']}", (xx, yy), fontsize=7, xytext=(4, -10), textcoords="offset points")
+    ax.axhline(abs(ref), color="k", ls=":", lw=1, label="Stokes drag: |v| / |rho_s/rho_f - 1| constant (value at 2)")
+    ax.axvline(saved, color="tab:gray", ls="--", label=f"MIN_DENSITY_RATIO = {saved}: refused below")
+    ax.axvspan(saved, 10.5, color="tab:green", alpha=0.05)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("density ratio rho_s / rho_f")
+    ax.set_ylabel(f"|v_y| / |rho_s/rho_f - 1| at step {steps} [lattice units]")
+    ax.set_title("D = 10 disc in a closed 41 x 81 box, g = 1e-5, tau = 1 (neutral 1: no force, not plotted)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(ASSETS / "stability_density.png", dpi=110)
+
+
+# ------------------------------------------------------------------------------ 3b. particle speed
+SPEEDS = [0.01, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5]
+
+
+def speed_scene(speed: float, max_mach: float = MACH_LIMIT, ratio: float = 100.0):
+    from taichi_lbmdem.scene import Face, Scene, Wall
+
+    scene = Scene("speed", 80, 41, 0.8, steps=200, walls={Face.BOTTOM: Wall(), Face.TOP: Wall()}, output_every=20,
+                  max_mach=max_mach)
+    scene.add_particles([20.0], [20.0], [8.0], [ratio], vx=[speed])
+    return scene
+
+
+def section_speed(args) -> None:
+    from taichi_lbmdem import simulation
+    from taichi_lbmdem.simulation import Simulation
+
+    rows = []
+    saved = simulation.MAX_PARTICLE_SPEED
+    for u in SPEEDS:
+        # unguarded: what happens to the fluid (construction check lifted, Mach guard off)
+        simulation.MAX_PARTICLE_SPEED = 10.0
+        try:
+            sim = Simulation(speed_scene(u, max_mach=100.0))
+        finally:
+            simulation.MAX_PARTICLE_SPEED = saved
+        worst_ratio, rho_min, blew = 0.0, 1.0, False
+        for _ in range(10):
+            sim.advance(20)
+            vx = float(sim.particles.vel.to_numpy()[0, 0])
+            umax = sim.max_speed()
+            if not (math.isfinite(vx) and math.isfinite(umax)):
+                blew = True
+                break
+            worst_ratio = max(worst_ratio, umax / max(abs(vx), 1e-12))
+            rho_min = min(rho_min, sim.min_density())
+        outcome = "blow_up" if blew or rho_min <= 0 else ("overshoot" if worst_ratio > 1.3 else "bounded")
+        # guarded: the real runner and construction check
+        res = run_classified(speed_scene(u), 200)
+        res.pop("last_row", None)
+        rows.append({"speed": u, "unguarded_outcome": outcome, "fluid_over_disc_speed": worst_ratio,
+                     "min_density": rho_min, **res})
+        print(f"speed {u}: unguarded {outcome} (u_max/U {worst_ratio:.3g}, rho_min {rho_min:.3g}); guarded {res['cls']} "
+              f"{res['message'][:90]}", flush=True)
+    write("speed", rows, {"D": 8, "density": 100, "tau": 0.8, "grid": [80, 41], "max_particle_speed": saved})
+    plt = plt_module()
+    fig, ax = plt.subplots(figsize=(8, 5))
+    x = [r["speed"] for r in rows]
+    y = [r["fluid_over_disc_speed"] if r["unguarded_outcome"] != "blow_up" else 5.0 for r in rows]
+    ax.plot(x, y, "k-", lw=0.8)
+    scatter_classes(ax, x, y, [r["cls"] for r in rows])
+    for r, yy in zip(rows, y):
+        if r["unguarded_outcome"] == "blow_up":
+            ax.annotate("NaN without guards", (r["speed"], yy), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    ax.axvline(saved, color="tab:brown", ls="--", label=f"MAX_PARTICLE_SPEED = {saved}: refused / stopped above")
+    ax.axvline(MACH_LIMIT * CS, color="tab:orange", ls=":", label=f"Mach guard: |u| = 0.5 c_s = {MACH_LIMIT * CS:.3f}")
+    ax.axvspan(0, saved, color="tab:green", alpha=0.05)
+    ax.set_xlabel("initial disc speed [lattice units per step] (D = 8, rho_s = 100, tau = 0.8)")
+    ax.set_ylabel("max fluid speed / disc speed over 200 steps, guards off")
+    ax.set_yscale("log")
+    ax.set_title("a disc pushed through fluid at rest: markers = what the guarded run does")
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(ASSETS / "stability_speed.png", dpi=110)
+
+
+# ------------------------------------------------------------------------------ 3c. gap
+def gap_run(partner: str, tau: float = 0.8, radius: float = 5.0, v: float = 0.004) -> list[dict]:
+    from taichi_lbmdem.scene import Face, Scene, Wall
+    from taichi_lbmdem.simulation import Simulation
+
+    nu = (tau - 0.5) / 3
+    scene = Scene("gap", 41, 61, tau, walls={f: Wall() for f in Face})
+    if partner == "wall":
+        scene.add_particles([20.0], [radius + 6.5], [2 * radius], [1000.0], vy=[-v])
+        r_eff = radius
+    else:
+        scene.add_particles([20.0, 20.0], [12.0 + 2 * radius + 6.5, 12.0], [2 * radius] * 2, [1000.0, 1.0],
+                            fixed=[False, True], vy=[-v, 0.0])
+        r_eff = radius / 2
+    sim = Simulation(scene)
+    rows = []
+    for step in range(2400):
+        sim.advance(1)
+        p = sim.particles.pos.to_numpy()
+        vel = sim.particles.vel.to_numpy()
+        gap = p[0, 1] - radius if partner == "wall" else p[0, 1] - p[1, 1] - 2 * radius
+        fh = float(sim.particles.f_hydro.to_numpy()[0, 1])
+        fc = float(sim.particles.f_contact.to_numpy()[0, 1])
+        u = -float(vel[0, 1])
+        lub = 3 * math.sqrt(2) * math.pi * nu * u * (r_eff / max(gap, 1e-3)) ** 1.5
+        rows.append({"partner": partner, "step": step + 1, "gap": gap, "approach_speed": u, "f_hydro": fh,
+                     "f_contact": fc, "lubrication": lub, "min_density": sim.min_density(),
+                     "finite": bool(np.isfinite(sim.velocity()).all())})
+        if vel[0, 1] > 0 and gap > 1.0:
+            break
+    return rows
+
+
+def section_gap(args) -> None:
+    rows = gap_run("wall") + gap_run("disc")
+    write("gap", rows, {"tau": 0.8, "radius": 5.0, "speed": 0.004, "density": 1000})
+    plt = plt_module()
+    fig, ax = plt.subplots(figsize=(8, 5))
+    for partner, col in (("wall", "tab:blue"), ("disc", "tab:red")):
+        sel = [r for r in rows if r["partner"] == partner and r["approach_speed"] > 0 and r["gap"] > 0]
+        g = np.array([r["gap"] for r in sel])
+        ax.plot(g, [r["f_hydro"] / r["approach_speed"] for r in sel], color=col, label=f"measured F_y / U, {partner}")
+        ax.plot(g, [r["lubrication"] / r["approach_speed"] for r in sel], color=col, ls="--",
+                label=f"lubrication 3 sqrt(2) pi mu (R_eff/h)^1.5, {partner}")
+    ax.axvline(1.0, color="k", ls=":", label="gap = 1 dx: the stress circle (R + 1) touches the partner")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("gap h [lattice units]")
+    ax.set_ylabel("hydrodynamic force / approach speed [mu-units, lattice]")
+    ax.set_title("D = 10 disc driven at U = 0.004 onto a wall / a fixed disc (tau = 0.8)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(ASSETS / "stability_gap.png", dpi=110)
+
+
+# ------------------------------------------------------------------------------ 3d. resolution
+DIAMETERS = [2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.0]
+
+
+def fixed_disc_drag(n: int, diameter: float, dp: float, steps: int, tau: float = 1.0) -> float:
+    from taichi_lbmdem.coupling import SurfaceStressConfig
+    from taichi_lbmdem.scene import Scene
+    from taichi_lbmdem.simulation import Simulation
+
+    scene = Scene("drag", n, n, tau, steps=steps, pressure_drop=dp)
+    scene.add_particles([n / 2], [n / 2], [diameter], [1.0], fixed=[True], fixed_forces=True,
+                        stress=SurfaceStressConfig(points=400))
+    sim = Simulation(scene)
+    sim.advance(steps)
+    return float(sim.particles.f_hydro.to_numpy()[0, 0])
+
+
+def section_resolution(args) -> None:
+    rows = []
+    n, dp, steps = 40, 1e-3, 9000
+    for d in DIAMETERS:
+        f = fixed_disc_drag(n, d, dp, steps)
+        rows.append({"diameter": d, "drag": f, "balance": dp * n, "error": f / (dp * n) - 1})
+        print(f"resolution D={d}: drag error {rows[-1]['error']:+.4f}", flush=True)
+    write("resolution", rows, {"n": n, "dp": dp, "steps": steps, "tau": 1.0, "points": 400})
+    plt = plt_module()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    ax.plot([r["diameter"] for r in rows], [100 * abs(r["error"]) for r in rows], "o-",
+            label="|F / (dp n) - 1|: fixed disc, periodic 40^2, tau = 1")
+    ax.axvline(6.0, color="tab:orange", ls="--", label="MIN_RESOLVED_DIAMETER = 6: warning below (mobile discs)")
+    ax.axvspan(6.0, 12.5, color="tab:green", alpha=0.05)
+    ax.set_yscale("log")
+    ax.set_xlabel("disc diameter D [lattice units]")
+    ax.set_ylabel("drag error against the momentum balance [%]")
+    ax.set_title("surface-stress drag vs resolution")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(ASSETS / "stability_resolution.png", dpi=110)
+
+
+SECTIONS = {"cavity": section_cavity, "porous": section_porous, "dem": section_dem, "density": section_density,
+            "speed": section_speed, "gap": section_gap, "resolution": section_resolution}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", default=",".join(SECTIONS), help="comma-separated sections: " + ",".join(SECTIONS))
+    parser.add_argument("--fp", type=int, default=64)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    from taichi_lbmdem import runtime
+
+    runtime.init("cpu", args.fp, threads=args.threads)
+    ASSETS.mkdir(exist_ok=True)
+    for name in args.only.split(","):
+        t0 = time.perf_counter()
+        SECTIONS[name](args)
+        print(f"section {name}: {time.perf_counter() - t0:.0f} s (load {os.getloadavg()[0]:.1f})", flush=True)
+
+
+if __name__ == "__main__":
+    main()
