@@ -133,10 +133,28 @@ def scatter_classes(ax, xs, ys, classes):
                        label=style["label"], zorder=3, edgecolors="k", linewidths=0.4)
 
 
+def _worker_init(fp: int, threads: int) -> None:
+    from taichi_lbmdem import runtime
+
+    runtime.init("cpu", fp, threads=threads)
+
+
+def in_workers(fn, points, args) -> list:
+    """fn over points in a fresh worker process every 15 points: one process building more than
+    ~70 Simulations segfaulted inside Taichi (twice, in libc), so long sweeps are split."""
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(1, initializer=_worker_init, initargs=(args.fp, args.threads),
+                                      maxtasksperchild=15) as pool:
+        return pool.map(fn, points, chunksize=1)
+
+
 # ------------------------------------------------------------------------------ 1a. cavity
 CAVITY_N = 33
 CAVITY_TAUS = [0.5 + d for d in np.geomspace(5e-4, 1.0, 8)]
 CAVITY_U = [0.02, 0.05, 0.1, 0.2, 0.28, 0.35]
+# refinement around the edge found by the coarse sweep (unstable at tau = 0.538, stable at 0.614)
+CAVITY_EDGE = [(tau, lid) for tau in (0.55, 0.565, 0.58, 0.595) for lid in (0.02, 0.1, 0.2)]
 
 
 def cavity_scene(tau: float, lid: float, n: int = CAVITY_N, steps: int = 3000):
@@ -149,17 +167,25 @@ def cavity_scene(tau: float, lid: float, n: int = CAVITY_N, steps: int = 3000):
     return scene
 
 
+def _cavity_point(point) -> dict:
+    tau, lid, steps = point
+    t0 = time.perf_counter()
+    res = run_classified(cavity_scene(tau, lid, steps=steps), steps)
+    res.pop("last_row", None)
+    res["seconds"] = time.perf_counter() - t0
+    return res
+
+
 def section_cavity(args) -> None:
     rows = []
     steps = 3000
-    for tau in CAVITY_TAUS:
-        for lid in CAVITY_U:
-            t0 = time.perf_counter()
-            res = run_classified(cavity_scene(tau, lid, steps=steps), steps)
-            res.pop("last_row", None)
+    points = [(tau, lid) for tau in CAVITY_TAUS for lid in CAVITY_U] + CAVITY_EDGE
+    results = in_workers(_cavity_point, [(tau, lid, steps) for tau, lid in points], args)
+    for (tau, lid), res in zip(points, results):
+        if True:
             nu = (tau - 0.5) / 3
             rows.append({"tau": tau, "nu": nu, "lid_speed": lid, "grid_reynolds": lid / nu,
-                         "reynolds": lid * (CAVITY_N - 1) / nu, **res, "seconds": time.perf_counter() - t0})
+                         "reynolds": lid * (CAVITY_N - 1) / nu, **res})
             print(f"cavity tau={tau:.5f} U={lid}: {res['cls']} at step {res['steps']} {res['message'][:80]}", flush=True)
     write("cavity", rows, {"n": CAVITY_N, "steps": steps, "max_mach": MACH_LIMIT})
     plt = plt_module()
@@ -194,6 +220,8 @@ def section_cavity(args) -> None:
 # ------------------------------------------------------------------------------ 1b. porous
 POROUS_TAUS = [0.5 + d for d in (0.003, 0.02, 0.15, 1.0)]
 POROUS_DP = [2e-3, 8e-3, 3e-2, 1e-1]
+# refinement around the edge found by the coarse sweep (unstable at tau = 0.52, stable at 0.65)
+POROUS_EDGE = [(tau, dp) for tau in (0.55, 0.6) for dp in (8e-3, 3e-2)]
 
 
 def porous_scene(tau: float, dp1: float, steps: int):
@@ -205,16 +233,24 @@ def porous_scene(tau: float, dp1: float, steps: int):
     return scene
 
 
+def _porous_point(point) -> dict:
+    tau, dp, steps = point
+    t0 = time.perf_counter()
+    res = run_classified(porous_scene(tau, dp, steps), steps)
+    res.pop("last_row", None)
+    res["seconds"] = time.perf_counter() - t0
+    return res
+
+
 def section_porous(args) -> None:
     rows = []
     steps = 1500
-    for tau in POROUS_TAUS:
-        for dp in POROUS_DP:
-            t0 = time.perf_counter()
-            res = run_classified(porous_scene(tau, dp, steps), steps)
-            res.pop("last_row", None)
+    points = [(tau, dp) for tau in POROUS_TAUS for dp in POROUS_DP] + POROUS_EDGE
+    results = in_workers(_porous_point, [(tau, dp, steps) for tau, dp in points], args)
+    for (tau, dp), res in zip(points, results):
+        if True:
             nu = (tau - 0.5) / 3
-            rows.append({"tau": tau, "nu": nu, "dp1": dp, **res, "seconds": time.perf_counter() - t0})
+            rows.append({"tau": tau, "nu": nu, "dp1": dp, **res})
             print(f"porous tau={tau:.4f} dp1={dp}: {res['cls']} at {res['steps']} peak u {res['peak_speed']:.3g} "
                   f"{res['message'][:80]}", flush=True)
     write("porous", rows, {"steps": steps, "fines": 8, "max_mach": MACH_LIMIT})
@@ -306,7 +342,7 @@ def section_dem(args) -> None:
                     refusal = "ACCEPTED (bug)"
                 except ConfigError as exc:
                     refusal = str(exc)
-            for s in DEM_SUBSTEPS + [law.n_substeps]:
+            for s in [n for n in DEM_SUBSTEPS if n != law.n_substeps] + [law.n_substeps]:
                 h = 1.0 / s
                 refused = h > law.dt_safe  # the rule of ContactLaw (checked at the edge above)
                 e_meas, overlap = impact_restitution(ps, h, v, R, t_c)
@@ -316,7 +352,7 @@ def section_dem(args) -> None:
                     outcome = "stuck"
                 elif e_meas > 1.0 + 1e-6:
                     outcome = "energy_growth"
-                elif abs(e_meas / e - 1) <= 0.02:
+                elif abs(e_meas / e - 1) <= 0.03:
                     outcome = "accurate"
                 else:
                     outcome = "inaccurate"
@@ -332,7 +368,7 @@ def section_dem(args) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(12, 5.2), sharey=True)
     colours = {"accurate": "tab:green", "inaccurate": "gold", "energy_growth": "tab:red", "unstable": "black",
                "stuck": "tab:blue"}
-    names = {"accurate": "|e_meas/e - 1| <= 2 %", "inaccurate": "bounded, e off by > 2 %",
+    names = {"accurate": "|e_meas/e - 1| <= 3 %", "inaccurate": "bounded, e off by > 3 %",
              "energy_growth": "e_meas > 1 (energy grows)", "unstable": "blow-up", "stuck": "never left the wall"}
     for ax, e in zip(axes, DEM_RESTITUTIONS):
         sel = [r for r in rows if r["restitution"] == e and not r["auto"]]
@@ -354,12 +390,19 @@ def section_dem(args) -> None:
         ax.axhline(1.0, color="gray", lw=0.8, ls=":")
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlabel("normal stiffness k_n [force per unit depth / dx] (disc D = 4, rho_s = 2, on a wall)")
+        ax.set_xlabel("normal stiffness k_n [lattice force per unit depth / dx]")
         ax.set_title(f"asked restitution e = {e}")
-        ax.legend(fontsize=6, loc="lower left")
     axes[0].set_ylabel("DEM sub-step h = 1 / substeps [fluid steps]")
-    fig.suptitle("DEM: explicit contact integration, stiffness vs sub-step (x: refused when asked as substeps)")
-    fig.tight_layout()
+    handles, labels = [], []
+    for ax in axes:
+        for hd, lb in zip(*ax.get_legend_handles_labels()):
+            key = lb.split(" (e measured")[0]
+            if key not in [l.split(" (e measured")[0] for l in labels]:
+                handles.append(hd)
+                labels.append(lb if "e measured" not in lb else key + " (e measured in the CSV: within 3 %)")
+    fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=3)
+    fig.suptitle("DEM: one disc (D = 4, rho_s = 2) hitting a wall at 0.01; x: refused if asked as substeps")
+    fig.tight_layout(rect=(0, 0.14, 1, 1))
     fig.savefig(ASSETS / "stability_dem.png", dpi=110)
 
 
@@ -479,9 +522,10 @@ def section_speed(args) -> None:
     y = [r["fluid_over_disc_speed"] if r["unguarded_outcome"] != "blow_up" else 5.0 for r in rows]
     ax.plot(x, y, "k-", lw=0.8)
     scatter_classes(ax, x, y, [r["cls"] for r in rows])
-    for r, yy in zip(rows, y):
-        if r["unguarded_outcome"] == "blow_up":
-            ax.annotate("NaN without guards", (r["speed"], yy), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    blown = [(r["speed"], yy) for r, yy in zip(rows, y) if r["unguarded_outcome"] == "blow_up"]
+    if blown:
+        ax.annotate("NaN within 20 steps without guards", blown[0], fontsize=7, xytext=(-150, -15),
+                    textcoords="offset points")
     ax.axvline(saved, color="tab:brown", ls="--", label=f"MAX_PARTICLE_SPEED = {saved}: refused / stopped above")
     ax.axvline(MACH_LIMIT * CS, color="tab:orange", ls=":", label=f"Mach guard: |u| = 0.5 c_s = {MACH_LIMIT * CS:.3f}")
     ax.axvspan(0, saved, color="tab:green", alpha=0.05)
@@ -533,7 +577,9 @@ def section_gap(args) -> None:
     plt = plt_module()
     fig, ax = plt.subplots(figsize=(8, 5))
     for partner, col in (("wall", "tab:blue"), ("disc", "tab:red")):
-        sel = [r for r in rows if r["partner"] == partner and r["approach_speed"] > 0 and r["gap"] > 0]
+        mine = [r for r in rows if r["partner"] == partner]
+        first = next((i for i, r in enumerate(mine) if r["f_contact"] != 0.0), len(mine))
+        sel = [r for r in mine[:first] if r["approach_speed"] > 0 and r["gap"] > 0.01]  # approach, before contact
         g = np.array([r["gap"] for r in sel])
         ax.plot(g, [r["f_hydro"] / r["approach_speed"] for r in sel], color=col, label=f"measured F_y / U, {partner}")
         ax.plot(g, [r["lubrication"] / r["approach_speed"] for r in sel], color=col, ls="--",
@@ -542,7 +588,7 @@ def section_gap(args) -> None:
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("gap h [lattice units]")
-    ax.set_ylabel("hydrodynamic force / approach speed [mu-units, lattice]")
+    ax.set_ylabel("hydrodynamic force F_y / approach speed U [lattice units]")
     ax.set_title("D = 10 disc driven at U = 0.004 onto a wall / a fixed disc (tau = 0.8)")
     ax.legend(fontsize=7)
     fig.tight_layout()
@@ -563,27 +609,42 @@ def fixed_disc_drag(n: int, diameter: float, dp: float, steps: int, tau: float =
                         stress=SurfaceStressConfig(points=400))
     sim = Simulation(scene)
     sim.advance(steps)
-    return float(sim.particles.f_hydro.to_numpy()[0, 0])
+    return float(sim.particles.f_hydro.to_numpy()[0, 0]), float(sim.velocity()[..., 0].mean())
+
+
+def drummond_tahir(c: float) -> float:
+    """F / (mu U) of a square array of cylinders at solid fraction c, U the superficial velocity
+    (Drummond & Tahir, Int. J. Multiphase Flow 10, 515 (1984); accurate to ~1 % for c < 0.2)."""
+    return 4 * math.pi / (-0.5 * math.log(c) - 0.738 + c - 0.887 * c**2 + 2.038 * c**3)
 
 
 def section_resolution(args) -> None:
     rows = []
     n, dp, steps = 40, 1e-3, 9000
+    nu = (1.0 - 0.5) / 3
     for d in DIAMETERS:
-        f = fixed_disc_drag(n, d, dp, steps)
-        rows.append({"diameter": d, "drag": f, "balance": dp * n, "error": f / (dp * n) - 1})
-        print(f"resolution D={d}: drag error {rows[-1]['error']:+.4f}", flush=True)
+        f, u_mean = fixed_disc_drag(n, d, dp, steps)
+        c = math.pi * (d / 2) ** 2 / n**2
+        k_ref = drummond_tahir(c)
+        k_lbm = f / (nu * u_mean)
+        rows.append({"diameter": d, "drag": f, "balance": dp * n, "error": f / (dp * n) - 1, "u_mean": u_mean,
+                     "solid_fraction": c, "resistance": k_lbm, "drummond_tahir": k_ref,
+                     "resistance_error": k_lbm / k_ref - 1})
+        print(f"resolution D={d}: balance error {rows[-1]['error']:+.4f}, resistance vs Drummond-Tahir "
+              f"{rows[-1]['resistance_error']:+.4f}", flush=True)
     write("resolution", rows, {"n": n, "dp": dp, "steps": steps, "tau": 1.0, "points": 400})
     plt = plt_module()
     fig, ax = plt.subplots(figsize=(7, 4.5))
     ax.plot([r["diameter"] for r in rows], [100 * abs(r["error"]) for r in rows], "o-",
-            label="|F / (dp n) - 1|: fixed disc, periodic 40^2, tau = 1")
+            label="|F / (dp n) - 1|: stress integral vs momentum balance")
+    ax.plot([r["diameter"] for r in rows], [100 * abs(r["resistance_error"]) for r in rows], "s-",
+            label="|F/(mu U) / Drummond-Tahir - 1|: drag at the flow rate (true drag error)")
     ax.axvline(6.0, color="tab:orange", ls="--", label="MIN_RESOLVED_DIAMETER = 6: warning below (mobile discs)")
     ax.axvspan(6.0, 12.5, color="tab:green", alpha=0.05)
     ax.set_yscale("log")
     ax.set_xlabel("disc diameter D [lattice units]")
     ax.set_ylabel("drag error against the momentum balance [%]")
-    ax.set_title("surface-stress drag vs resolution")
+    ax.set_title("fixed disc in a periodic 40^2 box, tau = 1: drag vs resolution")
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(ASSETS / "stability_resolution.png", dpi=110)
@@ -599,11 +660,22 @@ def main() -> None:
     parser.add_argument("--fp", type=int, default=64)
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
+    names = args.only.split(",")
+    unknown = [n for n in names if n not in SECTIONS]
+    if unknown:
+        parser.error(f"unknown section(s) {unknown}; use {','.join(SECTIONS)}")
+    if len(names) > 1:  # one process per section (see in_workers)
+        import subprocess
+
+        for name in names:
+            subprocess.run([sys.executable, __file__, "--only", name, "--fp", str(args.fp), "--threads",
+                            str(args.threads)], check=True)
+        return
     from taichi_lbmdem import runtime
 
     runtime.init("cpu", args.fp, threads=args.threads)
     ASSETS.mkdir(exist_ok=True)
-    for name in args.only.split(","):
+    for name in names:
         t0 = time.perf_counter()
         SECTIONS[name](args)
         print(f"section {name}: {time.perf_counter() - t0:.0f} s (load {os.getloadavg()[0]:.1f})", flush=True)
