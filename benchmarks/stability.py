@@ -188,8 +188,12 @@ def section_cavity(args) -> None:
                          "reynolds": lid * (CAVITY_N - 1) / nu, **res})
             print(f"cavity tau={tau:.5f} U={lid}: {res['cls']} at step {res['steps']} {res['message'][:80]}", flush=True)
     write("cavity", rows, {"n": CAVITY_N, "steps": steps, "max_mach": MACH_LIMIT})
+    plot_cavity(rows, steps)
+
+
+def plot_cavity(rows, steps) -> None:
     plt = plt_module()
-    fig, ax = plt.subplots(figsize=(8, 5.5))
+    fig, ax = plt.subplots(figsize=(11, 5.5))
     x = [r["tau"] - 0.5 for r in rows]
     y = [r["lid_speed"] for r in rows]
     scatter_classes(ax, x, y, [r["cls"] for r in rows])
@@ -204,7 +208,9 @@ def section_cavity(args) -> None:
             edge[r["lid_speed"]] = min(edge.get(r["lid_speed"], 9.0), r["tau"] - 0.5)
         us = sorted(edge)
         ax.plot([edge[u] for u in us], us, color="tab:green", lw=2, alpha=0.5, label="measured edge (smallest stable tau)")
-    ax.axhspan(0, MACH_LIMIT * CS, xmin=0, xmax=1, color="tab:green", alpha=0.04)
+        ys = [0.01] + us + [MACH_LIMIT * CS]
+        xs = [edge[us[0]]] + [edge[u] for u in us] + [edge[us[-1]]]
+        ax.fill_betweenx(ys, xs, 1.5, color="tab:green", alpha=0.08, label="safe region (measured)")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlim(3e-4, 1.5)
@@ -212,7 +218,7 @@ def section_cavity(args) -> None:
     ax.set_xlabel("tau - 1/2  (nu = (tau - 1/2)/3) [lattice units]")
     ax.set_ylabel("lid speed U [lattice units per step]")
     ax.set_title(f"lid-driven cavity {CAVITY_N}^2, {steps} steps, BGK: stability map")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     fig.savefig(ASSETS / "stability_cavity.png", dpi=110)
 
@@ -254,8 +260,12 @@ def section_porous(args) -> None:
             print(f"porous tau={tau:.4f} dp1={dp}: {res['cls']} at {res['steps']} peak u {res['peak_speed']:.3g} "
                   f"{res['message'][:80]}", flush=True)
     write("porous", rows, {"steps": steps, "fines": 8, "max_mach": MACH_LIMIT})
+    plot_porous(rows, steps)
+
+
+def plot_porous(rows, steps) -> None:
     plt = plt_module()
-    fig, ax = plt.subplots(figsize=(8, 5.5))
+    fig, ax = plt.subplots(figsize=(11, 5.5))
     x = [r["tau"] - 0.5 for r in rows]
     scatter_classes(ax, x, [r["dp1"] for r in rows], [r["cls"] for r in rows])
     # Mach line: in Stokes flow u_max = C dp / nu; C fitted on the stable points
@@ -265,12 +275,16 @@ def section_porous(args) -> None:
         nus = np.geomspace(5e-4, 1.0, 50) / 3
         ax.plot(nus * 3, MACH_LIMIT * CS * nus / c, "--", color="tab:orange",
                 label=f"Mach guard if u_max = C dp/nu (C = {c:.3g} fitted on stable points)")
+    stable = [r for r in rows if r["cls"] == "stable"]
+    if stable:
+        x_edge = min(r["tau"] - 0.5 for r in stable)
+        ax.axvspan(x_edge, 1.5, color="tab:green", alpha=0.08, label=f"safe region (measured): tau >= {x_edge + 0.5:.2f}")
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xlabel("tau - 1/2 [lattice units]")
     ax.set_ylabel("pressure drop dp1 per period [lattice pressure]")
     ax.set_title(f"porous scene (350 x 100, 8 fines), {steps} steps: stability map")
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.tight_layout()
     fig.savefig(ASSETS / "stability_porous.png", dpi=110)
 
@@ -659,7 +673,13 @@ def main() -> None:
     parser.add_argument("--only", default=",".join(SECTIONS), help="comma-separated sections: " + ",".join(SECTIONS))
     parser.add_argument("--fp", type=int, default=64)
     parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--replot", action="store_true", help="redraw cavity and porous charts from benchmarks/out")
     args = parser.parse_args()
+    if args.replot:
+        for name, fn in (("cavity", plot_cavity), ("porous", plot_porous)):
+            meta = json.loads((OUT / f"stability_{name}.json").read_text())
+            fn(meta["rows"], meta["steps"])
+        return
     names = args.only.split(",")
     unknown = [n for n in names if n not in SECTIONS]
     if unknown:
