@@ -132,6 +132,9 @@ def test_explicit_substeps_just_below_the_safe_limit_is_refused(stiffness):
             one_disc(stiffness, 0.9, substeps=minimum - 1)
     ps = one_disc(stiffness, 0.9, substeps=minimum)
     law = ps.dem.law
+    if stiffness == 1e3:  # at the edge the impact is bounded: no energy gain (sweep: within 7 % of e)
+        e = drop_on_wall(ps)
+        assert e < 1.0 and e == pytest.approx(0.9, rel=0.1), e
     assert 1.0 / minimum <= law.dt_critical and 1.0 / minimum <= law.t_contact / 4 * (1 + 1e-12)
     assert law.dt_safe == pytest.approx(min(law.dt_critical, law.t_contact / 4))
 
