@@ -461,6 +461,11 @@ def section_density(args) -> None:
         r["drift_vs_linear"] = r["speed_per_excess"] / ref - 1.0
     write("density", rows, {"steps": steps, "g": 1e-5, "tau": 1.0, "D": 10, "box": [41, 81],
                             "min_density_ratio": saved})
+    plot_density(rows, steps, saved)
+
+
+def plot_density(rows, steps, saved) -> None:
+    ref = next((r["speed_per_excess"] for r in rows if r["density_ratio"] == 2.0), float("nan"))
     plt = plt_module()
     fig, ax = plt.subplots(figsize=(8, 5))
     x = [r["density_ratio"] for r in rows if r["density_ratio"] != 1.0]
@@ -479,7 +484,7 @@ def section_density(args) -> None:
     ax.set_yscale("log")
     ax.set_xlabel("density ratio rho_s / rho_f")
     ax.set_ylabel(f"|v_y| / |rho_s/rho_f - 1| at step {steps} [lattice units]")
-    ax.set_title("D = 10 disc in a closed 41 x 81 box, g = 1e-5, tau = 1 (neutral 1: no force, not plotted)")
+    ax.set_title("D = 10 disc, closed 41 x 81 box, g = 1e-5, tau = 1 (ratio 1: no force, not plotted)", fontsize=10)
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(ASSETS / "stability_density.png", dpi=110)
@@ -673,12 +678,14 @@ def main() -> None:
     parser.add_argument("--only", default=",".join(SECTIONS), help="comma-separated sections: " + ",".join(SECTIONS))
     parser.add_argument("--fp", type=int, default=64)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--replot", action="store_true", help="redraw cavity and porous charts from benchmarks/out")
+    parser.add_argument("--replot", action="store_true", help="redraw the cavity, porous and density charts from benchmarks/out")
     args = parser.parse_args()
     if args.replot:
         for name, fn in (("cavity", plot_cavity), ("porous", plot_porous)):
             meta = json.loads((OUT / f"stability_{name}.json").read_text())
             fn(meta["rows"], meta["steps"])
+        meta = json.loads((OUT / "stability_density.json").read_text())
+        plot_density(meta["rows"], meta["steps"], meta["min_density_ratio"])
         return
     names = args.only.split(",")
     unknown = [n for n in names if n not in SECTIONS]
