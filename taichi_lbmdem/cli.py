@@ -47,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
 
             batch = scene.frame_every or scene.output_every
             result = InteractiveRun(scene, out, batch, scene.steps if args.steps is None else args.steps).run()
+            if result["diverged"]:
+                print(f"error: {result['diverged']}", file=sys.stderr)
+                return 3
             print(f"{scene.name}: {result['steps']} steps; screenshots in {out}")
             return 0
         summary = run(scene, out, steps=args.steps, quiet=args.quiet, params=params)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, DivergenceError
 from .scene import Scene
 from .simulation import Simulation
 
@@ -101,17 +101,28 @@ class InteractiveRun:
         return path
 
     def run(self) -> dict:
+        """The window loop; the batch runs' guards (runner.check_state) after every batch. A
+        diverged state closes the window without a last screenshot (its fields are not finite)."""
+        from .runner import check_state
+
         print(KEYS_HELP, file=sys.stderr)
+        diverged = ""
         while self.window.running and self.sim.step_count < self.max_steps:
             for event in self.window.get_events(self.ti.ui.PRESS):
                 self.handle(event.key)
             if not self.paused:
                 self.sim.advance(min(self.batch, self.max_steps - self.sim.step_count))
+                try:
+                    check_state(self.sim, self.scene.max_mach)
+                except DivergenceError as exc:
+                    diverged = str(exc)
+                    break
             rgb = self.frame()
             # GGUI images are indexed (x, y) with y up; the frame is (row, column) with row 0 on top
             self.image.from_numpy(np.ascontiguousarray(rgb[::-1].transpose(1, 0, 2)).astype(np.float32) / 255.0)
             self.canvas.set_image(self.image)
             self.window.show()
-        last = self.save_screenshot()
+        if not diverged:
+            self.save_screenshot()
         self.window.destroy()
-        return {"steps": self.sim.step_count, "screenshots": [str(p) for p in self.screenshots], "last": str(last)}
+        return {"steps": self.sim.step_count, "screenshots": [str(p) for p in self.screenshots], "diverged": diverged}

@@ -92,3 +92,13 @@ def test_gui_click_adds_a_disc_where_clicked(tmp_path):
     index, x, y = int(added[0][0]), float(added[0][1]), float(added[0][2])
     assert index == 3 and abs(x - 20.0) <= 0.5 and abs(y - 10.0) <= 0.5
     assert "no disc added" in err and "overlap" in err  # the second click lands on the new disc
+
+
+def test_gui_stops_a_diverging_run_with_the_guard_message(tmp_path):
+    """The window runs the batch runs' guards after every batch: an over-driven channel (a
+    pressure drop far beyond the Mach limit) closes the window with exit status 3 and the guard's
+    message, without a screenshot of a non-finite state."""
+    code, err, out = drive_gui(tmp_path, "poiseuille.py", ["output_every=10", "dp=0.5", "drive=force"], [])
+    assert code == 3, err
+    assert "diverged at step" in err and ("Mach" in err or "density" in err or "NaN" in err), err
+    assert not list(out.glob("screenshot_*.png"))
