@@ -77,6 +77,10 @@ def main() -> None:
         "per_disc_cost_vs_discs": fit_exponent([r["discs"] for r in by_discs], disc_part),
         "step_vs_nodes_8_discs": fit_exponent([r["nodes"] for r in by_grid[1:]], [r["us_per_step"] for r in by_grid[1:]]),
         "fluid_vs_nodes": fit_exponent([r["nodes"] for r in grid_fluid[1:]], [r["us_per_step"] for r in grid_fluid[1:]]),
+        # the discs' share of the step against the grid: 0 if it scales with the discs only
+        "disc_overhead_vs_nodes": fit_exponent([r["nodes"] for r in by_grid],
+                                               [max(a["us_per_step"] - b["us_per_step"], 1.0)
+                                                for a, b in zip(by_grid, grid_fluid)]),
     }
     OUT.mkdir(parents=True, exist_ok=True)
     rows = [dict(sweep="discs", **r) for r in by_discs] + [dict(sweep="grid", **r) for r in by_grid] + \
@@ -103,6 +107,9 @@ def main() -> None:
                  label=f"8 discs (slope {exponents['step_vs_nodes_8_discs']:.2f})")
     right.loglog([r["nodes"] for r in grid_fluid], [r["us_per_step"] for r in grid_fluid], "s--",
                  label=f"no discs (slope {exponents['fluid_vs_nodes']:.2f})")
+    right.loglog([r["nodes"] for r in by_grid],
+                 [max(a["us_per_step"] - b["us_per_step"], 1.0) for a, b in zip(by_grid, grid_fluid)], "^:",
+                 label=f"8 discs minus no discs (slope {exponents['disc_overhead_vs_nodes']:.2f})")
     right.set_xlabel("lattice nodes")
     right.set_ylabel("coupled step [us]")
     right.legend()

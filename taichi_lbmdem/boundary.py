@@ -15,7 +15,6 @@ import enum
 import taichi as ti
 import taichi.math as tm
 
-from . import runtime
 from .equilibrium import vec9
 from .lattice import CX, CY, OPP, WEIGHTS, Q
 
@@ -53,38 +52,6 @@ def equilibrium_poly_dir(c: tm.vec2, v: tm.vec2) -> float:
 
 
 @ti.func
-def _slip_residual(unknown: vec9, u_wall: tm.vec2, v: tm.vec2, t: tm.vec2, base: tm.vec2):
-    """h(v) = sum_U w_i P_i(v) (c_i - u_w); d = r - h; dh/ds along the tangent t.
-
-    Derivation (METHOD.md section 2, generalised): the unknowns are f_i = rho' w_i P_i(v). Mass
-    and momentum of the node equal rho_w and rho_w u_w, hence rho' h(v) = r with
-    r = A u_w - B (A, B: mass and momentum of the known populations). ``base`` holds the part of
-    d that does not depend on v, (1 + A_g) u_w - B_g, in deviation variables.
-    """
-    h = tm.vec2(0.0)
-    dh = tm.vec2(0.0)
-    d = base
-    vv, vt = v.dot(v), v.dot(t)
-    for i in ti.static(range(Q)):
-        if unknown[i] != 0.0:  # typically 3 of 9: skip the known directions' terms
-            c = tm.vec2(CX[i], CY[i])
-            cv = c.dot(v)
-            ct = c.dot(t)
-            p = 1.0 + 3.0 * cv + 4.5 * cv * cv - 1.5 * vv
-            dp = 3.0 * ct + 9.0 * cv * ct - 3.0 * vt
-            lever = WEIGHTS[i] * (c - u_wall)
-            h += p * lever
-            dh += dp * lever
-            d -= (p - 1.0) * lever
-    return h, dh, d
-
-
-def slip_tolerance() -> float:
-    """|sin| of the angle between h(s) and d(s) at which the slip has converged: a few round-offs."""
-    return 1e-6 if runtime.precision() == 32 else 1e-12
-
-
-@ti.func
 def cross2(a: tm.vec2, b: tm.vec2) -> float:
     return a[0] * b[1] - a[1] * b[0]
 
@@ -100,12 +67,14 @@ def inamuro_closure(g: vec9, unknown: vec9, u_wall: tm.vec2, g_here: vec9, half_
 
     The wall normal is the sum of the unknown directions' c_i, which is the face normal on a flat
     wall, the bisector in a corner (the paper's "virtual reflecting plane") and the staircase
-    normal on a curved surface. The slip u' = s t is found by Newton on
-    cross(h(s), r) = 0 (exact in one iteration for a flat wall, where it reproduces the paper's
-    closed-form rho', u_x''). Closure rules, documented in the README:
+    normal on a curved surface. The slip u' = s t along the tangent t solves rho' h(s) = r, i.e.
+    cross(h(s), r) = 0, with h(s) = sum_U w_i P_i(u_w + s t) (c_i - u_w) and r = A u_w - B (A, B:
+    mass and momentum of the known populations). P_i is quadratic in s, so the condition is a
+    quadratic a + b s + c s^2 = 0, solved in closed form for its root nearest 0 (on a flat wall
+    it reproduces the paper's closed-form rho', u_x''). Closure rules, documented in the README:
 
-    - 3 or more unknowns: slip solved as above (flat walls, corners, most staircase nodes); a
-      slip that does not converge to a finite value below 1 (the lattice speed) is dropped;
+    - 3 or more unknowns: slip solved as above (flat walls, corners, most staircase nodes); no
+      real root, or a root of size 1 (the lattice speed) or more, drops the slip;
     - 1 or 2 unknowns (a lone diagonal or a notch): no slip (s = 0) and rho' from the
       least-squares fit of the momentum condition, as the two conditions cannot both hold;
     - if rho' departs from 1 by more than 1/2 (a flow the closure cannot carry), the unknowns
@@ -124,26 +93,34 @@ def inamuro_closure(g: vec9, unknown: vec9, u_wall: tm.vec2, g_here: vec9, half_
     tn = tangent.norm()
     if tn > 0:
         tangent /= tn
-    # d(s) = r - h(s). With r = A u_w - B written in deviations: A = A_g + W_K, B = B_g + (Wc)_K,
-    # and (Wc)_K = -(Wc)_U, one finds d = (1 + A_g) u_w - B_g - sum_U w_i (P_i - 1)(c_i - u_w).
-    base = (1.0 + a_g) * u_wall - b_g - half_force
-    # Newton on cross(h(s), d(s)) = 0 (its slope is cross(h', h + d)); one call site, so that
-    # the residual is compiled once: the last pass only evaluates h and d at the final s.
-    solve_slip = count >= 2.5 and tn > 0
+    # r = A u_w - B in deviations: A = A_g + W_K, B = B_g + (Wc)_K and (Wc)_K = -(Wc)_U, so
+    # r = (1 + A_g) u_w - B_g + sum_U w_i (c_i - u_w); h(s) = h0 + s h1 + s^2 h2.
+    r = (1.0 + a_g) * u_wall - b_g - half_force
+    h0 = tm.vec2(0.0)
+    h1 = tm.vec2(0.0)
+    h2 = tm.vec2(0.0)
+    uu, ut = u_wall.dot(u_wall), u_wall.dot(tangent)
+    for i in ti.static(range(Q)):
+        if unknown[i] != 0.0:  # typically 3 of 9
+            c = tm.vec2(CX[i], CY[i])
+            lever = WEIGHTS[i] * (c - u_wall)
+            cu, ct = c.dot(u_wall), c.dot(tangent)
+            r += lever
+            h0 += (1.0 + 3.0 * cu + 4.5 * cu * cu - 1.5 * uu) * lever
+            h1 += (3.0 * ct + 9.0 * cu * ct - 3.0 * ut) * lever
+            h2 += (4.5 * ct * ct - 1.5) * lever
     s = 0.0
-    h = tm.vec2(0.0)
-    d = tm.vec2(0.0)
-    for iteration in range(4):
-        h, dh, d = _slip_residual(unknown, u_wall, u_wall + s * tangent, tangent, base)
-        residual = cross2(h, d)
-        # stop once h(s) and d(s) are parallel to round-off (a flat wall: after one step)
-        if iteration == 3 or not solve_slip or ti.abs(residual) <= ti.static(slip_tolerance()) * h.norm() * d.norm():
-            break
-        slope = cross2(dh, h + d)
-        if ti.abs(slope) > 1e-12:
-            s -= residual / slope
-        if iteration == 2 and not (ti.abs(s) < 1.0):  # no admissible slip (also catches NaN)
-            s = 0.0
+    if count >= 2.5 and tn > 0:
+        qa, qb, qc = cross2(h0, r), cross2(h1, r), cross2(h2, r)
+        discriminant = qb * qb - 4.0 * qa * qc
+        if discriminant >= 0.0:
+            q = -0.5 * (qb + ti.select(qb >= 0.0, 1.0, -1.0) * ti.sqrt(discriminant))
+            if q != 0.0:
+                root = qa / q  # the root nearest 0 (the other is q / qc), without cancellation
+                if ti.abs(root) < 1.0:  # no admissible slip otherwise (also catches NaN)
+                    s = root
+    h = h0 + s * (h1 + s * h2)
+    d = r - h
     v = u_wall + s * tangent
     hh = h.dot(h)
     rho_dev = 0.0  # rho' - 1 = h.(r - h) / h.h

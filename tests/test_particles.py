@@ -28,7 +28,7 @@ def fixed_disc_drag(n: int, radius: float, dp: float, steps: int, points: int = 
 def test_fixed_disc_drag_matches_momentum_balance():
     """In a periodic array the disc is the only resistance: at steady state its drag equals the
     pressure drop per period times the cross-section, F = dp * ny (momentum balance of the cell).
-    Measured 0.15 % low at n = 40, R = 6 (N = 400, delta = 1, tau = 0.8); tolerance 1 %."""
+    Measured +0.50 % at n = 40, R = 6 (N = 400, delta = 1, tau = 1; f32 and f64 alike); tolerance 1 %."""
     n, dp = 40, 1e-3
     assert fixed_disc_drag(n, 6.0, dp, 9000) == pytest.approx(dp * n, rel=0.01)
 
