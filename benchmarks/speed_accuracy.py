@@ -120,6 +120,15 @@ class Clock:
         self.steps += n
         self.seconds += dt
 
+    def extra(self, advance, seconds: float = 0.25, batches: int = 3) -> None:
+        """More timing-only batches of ~``seconds`` each (after the error has been measured: the
+        validation cases are steady, so their cost per step does not depend on the state)."""
+        n = max(1, int(seconds / min(self.per_step)))
+        steps, total = self.steps, self.seconds
+        for _ in range(batches):
+            self.run(advance, n)
+        self.steps, self.seconds = steps, total  # loop_seconds stays the run's own
+
     def chunks(self, advance, n: int, count: int = 6) -> None:
         sizes = [n // count + (1 if k < n % count else 0) for k in range(count)]
         for s in sizes:
@@ -161,6 +170,7 @@ def case_poiseuille(cfg: dict) -> dict:
     exact = gradient / (2.0 * nu) * y * (h - y)
     ux = sim.velocity()[..., 0]
     err = float(np.sqrt(((ux - exact[None, :]) ** 2).sum() / (ux.shape[0] * (exact**2).sum())))
+    clock.extra(sim.advance)
     return {"measured": err, "reference": 0.0, "error": err, "steps": steps, "nodes": nx * (h + 1),
             "physical_time": steps * nu / h**2, **clock.result(steps)}
 
@@ -189,6 +199,7 @@ def case_drag(cfg: dict) -> dict:
     clock = Clock()
     clock.chunks(sim.advance, steps - 1)
     force = float(sim.particles.f_hydro.to_numpy()[0, 0])
+    clock.extra(sim.advance)
     ref = dp * n
     return {"measured": force, "reference": ref, "error": abs(force / ref - 1.0), "steps": steps, "nodes": n * n,
             "physical_time": steps * nu / d**2, "n_box": n, **clock.result(steps)}
@@ -215,11 +226,15 @@ def case_settling(cfg: dict) -> dict:
     warm = int(round(6000 * s * s))
     sample = int(round(500 * s * s))
     clock.chunks(sim.advance, warm - 1, count=4)
+    # the last quarter: the speed every ~1/25 of a sample (the staircase surface makes it oscillate
+    # as the disc crosses nodes, by up to 7 % at D = 6), averaged; not timed (read-outs)
+    every = max(1, sample // 25)
     speeds = []
-    for _ in range(4):
-        clock.run(sim.advance, sample)
+    while sim.step_count < warm + 4 * sample:
+        sim.advance(min(every, warm + 4 * sample - sim.step_count))
         speeds.append(-float(sim.particles.vel.to_numpy()[0, 1]))
     steps = warm + 4 * sample
+    clock.extra(sim.advance)
     faxen = (rho_s - 1.0) * g * math.pi * a**2 / (faxen_drag_coefficient(a, gap / 2) * nu)
     u = float(np.mean(speeds))
     return {"measured": u, "reference": faxen, "error": abs(u / faxen - 1.0), "steps": steps, "nodes": nx * ny,
@@ -252,6 +267,7 @@ def case_shear(cfg: dict) -> dict:
     clock.chunks(sim.advance, steps - 1)
     gamma = 2 * velocity / height
     ratio = float(sim.particles.omega.to_numpy()[0]) / (-gamma / 2)
+    clock.extra(sim.advance)
     # error against the Richardson reference is filled in by the parent; against gamma/2 here
     return {"measured": ratio, "reference": None, "error": None, "error_vs_half_gamma": abs(ratio - 1.0),
             "steps": steps, "nodes": nx * ny, "physical_time": steps * nu / d**2, **clock.result(steps)}
@@ -307,6 +323,7 @@ def case_dem(cfg: dict) -> dict:
     snap = ps.snapshot()
     e_meas = [snap["vy"][0] / v, -snap["vx"][1] / v, (snap["vx"][4] - snap["vx"][3]) / (2 * v)]
     errors = [abs(e / DEM_E - 1.0) for e in e_meas]
+    clock.extra(lambda n: [ps.advance() for _ in range(n)], seconds=0.1)
     t_c = ps.dem.law.t_contact
     return {"measured": max(errors), "reference": DEM_E, "error": max(errors), "value": ps.n_substeps,
             "substeps_auto": auto, "substeps_min": minimum, "substeps_per_contact": t_c * ps.n_substeps,
@@ -434,7 +451,7 @@ def plan(quick: bool, args) -> list[tuple[str, int, list[dict]]]:
         jobs.append(("dem", 32, auto_runs))
         jobs.append(("dem", 64, [{"knob": "fp", "value": 64}]))
     for case, steps, pts in (("sediment", args.sediment_steps, [25, 50, 200, 400] if not quick else [25]),
-                             ("porous", args.porous_steps, [25, 50, 200] if not quick else [])):
+                             ("porous", args.porous_steps, [25, 50, 200, 400] if not quick else [])):
         if case not in cases:
             continue
         if quick:
@@ -459,14 +476,15 @@ def run_job(case: str, fp: int, runs: list[dict], threads: int) -> list[dict]:
 
 
 # ------------------------------------------------------------------------------------ analysis
-def richardson(h: list[float], m: list[float]) -> tuple[float, float]:
+def richardson(h: list[float], m: list[float], with_status: bool = False):
     """(extrapolated value, order) from m = m_inf + C h^p: p from the three finest points (bisection on
     (m1 - m2)/(m2 - m3) = (h1^p - h2^p)/(h2^p - h3^p)), p = 1 when that has no root in [0.3, 5]
-    (fewer than three points, or non-monotone), m_inf from the two finest."""
+    (fewer than three points, or non-monotone), m_inf from the two finest. with_status: also return
+    whether the order was fitted."""
     order = sorted(zip(h, m), reverse=True)  # coarse to fine
     h = [a for a, _ in order]
     m = [b for _, b in order]
-    p = 1.0
+    p, fitted = 1.0, False
     if len(h) >= 3:
         h1, h2, h3 = h[-3:]
         m1, m2, m3 = m[-3:]
@@ -484,10 +502,11 @@ def richardson(h: list[float], m: list[float]) -> tuple[float, float]:
                         hi = mid
                     else:
                         lo = mid
-                p = 0.5 * (lo + hi)
+                p, fitted = 0.5 * (lo + hi), True
     h2, h3 = h[-2], h[-1]
     m2, m3 = m[-2], m[-1]
-    return m3 + (m3 - m2) / ((h2 / h3) ** p - 1.0), p
+    value = m3 + (m3 - m2) / ((h2 / h3) ** p - 1.0)
+    return (value, p, fitted) if with_status else (value, p)
 
 
 def finish_errors(rows: list[dict]) -> dict:
@@ -497,11 +516,23 @@ def finish_errors(rows: list[dict]) -> dict:
     res = [r for r in shear if r["fp"] == 32 and r["knob"] in ("resolution", "default")
            and r["config"]["points"] == BASE["shear"]["points"] and r["config"]["offset"] == BASE["shear"]["offset"]]
     if len(res) >= 2:
-        value, p = richardson([1.0 / r["config"]["D"] for r in res], [r["measured"] for r in res])
-        refs["shear"] = {"omega_over_half_gamma": value, "order": p,
+        value, p, fitted = richardson([1.0 / r["config"]["D"] for r in res], [r["measured"] for r in res],
+                                      with_status=True)
+        finest = max(res, key=lambda r: r["config"]["D"])
+        spread = [r["measured"] for r in sorted(res, key=lambda r: r["config"]["D"])[-3:]]
+        if fitted:
+            what = "Richardson extrapolation (D -> inf) of Omega / (gamma/2), f32, N = 400, delta = 1"
+        else:  # non-monotone convergence (staircase surface): no order to extrapolate with
+            value = finest["measured"]
+            finest["is_reference"] = True
+            what = (f"the finest run (D = {finest['config']['D']:g}, f32, N = 400, delta = 1): the resolution "
+                    "sweep is not monotone, so Richardson extrapolation has no order to use")
+        refs["shear"] = {"omega_over_half_gamma": value, "order": p if fitted else None, "what": what,
                          "from_D": sorted(r["config"]["D"] for r in res),
-                         "what": "Richardson extrapolation (D -> inf) of Omega / (gamma/2), f32, N = 400, delta = 1"}
+                         "spread_of_three_finest": max(spread) - min(spread)}
         for r in shear:
+            if not fitted and r is not finest:
+                r.pop("is_reference", None)
             r["reference"] = value
             r["error"] = abs(r["measured"] / value - 1.0)
     for case in EXPERIMENTS:
@@ -553,6 +584,10 @@ def value_label(r: dict) -> str:
     return f"{v:g}" if isinstance(v, (int, float)) else str(v)
 
 
+def is_ref(r: dict) -> bool:
+    return r["knob"] == "reference" or bool(r.get("is_reference"))
+
+
 def panel(ax, case: str, rows: list[dict]) -> list[dict]:
     good = [r for r in rows if r["case"] == case and "failed" not in r and r.get("error") is not None]
     if not good:
@@ -566,11 +601,9 @@ def panel(ax, case: str, rows: list[dict]) -> list[dict]:
         if k not in keys and k not in ("default", "reference"):
             keys.append(k)
     for k in keys:
-        members = [r for r in good if curve_key(r) == k]
+        members = [r for r in good if curve_key(r) == k and not is_ref(r)]
         if k != "resolution H (f32)" and k != "resolution H (f64)":
             members += base
-        if k == "fp" and case in EXPERIMENTS:
-            members += [r for r in good if r["knob"] == "reference"]
         members.sort(key=lambda r: r["wall_per_physical_time"])
         xs = [r["wall_per_physical_time"] for r in members]
         ys = [max(r["error"], 1e-16) for r in members]
@@ -580,12 +613,12 @@ def panel(ax, case: str, rows: list[dict]) -> list[dict]:
             lab = value_label(r)
             if lab and r not in base:
                 ax.annotate(lab, (x, y), textcoords="offset points", xytext=(3, 3), fontsize=6)
-    if case in EXPERIMENTS:
-        ref = [r for r in good if r["knob"] == "reference"]
-        for r in ref:
-            ax.axvline(r["wall_per_physical_time"], color="grey", linestyle=":", linewidth=0.8)
-    pts = [(r["wall_per_physical_time"], max(r["error"], 1e-16)) for r in good if r["knob"] != "reference"]
-    cand = [r for r in good if r["knob"] != "reference"]
+    for r in good:
+        if is_ref(r):
+            ax.axvline(r["wall_per_physical_time"], color="grey", linestyle=":", linewidth=0.8,
+                       label=f"reference run ({describe(r)})")
+    cand = [r for r in good if not is_ref(r)]
+    pts = [(r["wall_per_physical_time"], max(r["error"], 1e-16)) for r in cand]
     front = [cand[i] for i in pareto(pts)]
     fx = [r["wall_per_physical_time"] for r in front]
     fy = [max(r["error"], 1e-16) for r in front]
