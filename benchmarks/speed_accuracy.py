@@ -638,9 +638,15 @@ def panel(ax, case: str, rows: list[dict]) -> list[dict]:
                                 "sediment": "absolute (porosity)", "porous": "absolute [D_fine]"}[case])
     ax.set_title(f"{case}: {ERROR_DEFINITION[case]}", fontsize=7)
     ax.grid(True, which="both", alpha=0.25)
-    from matplotlib.ticker import NullFormatter
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
 
-    ax.xaxis.set_minor_formatter(NullFormatter())
+    lo, hi = ax.get_xlim()
+    if hi / lo < 100:  # less than two decades: label the 2 and 5 multiples too
+        ax.xaxis.set_minor_locator(LogLocator(subs=(2.0, 5.0) if hi / lo > 10 else (2.0, 3.0, 4.0, 5.0, 7.0)))
+        ax.xaxis.set_minor_formatter(FuncFormatter(lambda v, _: f"{v:.3g}"))
+        ax.tick_params(axis="x", which="minor", labelsize=7)
+    else:
+        ax.xaxis.set_minor_formatter(NullFormatter())
     handles, labels = ax.get_legend_handles_labels()
     uniq = dict(zip(labels, handles))
     ax.legend(uniq.values(), uniq.keys(), fontsize=6, loc="best")
@@ -689,6 +695,9 @@ def main() -> int:
         for case, fp, runs in plan(args.quick, args):
             rows += run_job(case, fp, runs, args.threads)
     refs = finish_errors(rows)
+    if "shear" in refs and refs["shear"]["order"] is None:
+        ERROR_DEFINITION["shear"] = ("|Omega / Omega_ref - 1|, Omega_ref = the finest f32 run "
+                                     "(sweep not monotone: no Richardson order)")
     OUT.mkdir(parents=True, exist_ok=True)
     fields = ["case", "knob", "value", "fp", "error", "wall_seconds", "physical_time", "wall_per_physical_time",
               "steps", "nodes", "measured", "reference", "seconds_per_step_best", "seconds_per_step_median",
