@@ -475,6 +475,23 @@ def run_job(case: str, fp: int, runs: list[dict], threads: int) -> list[dict]:
     return rows
 
 
+def fp_cost_ratio(threads: int, repeats: int = 3) -> dict:
+    """f64 / f32 cost per step, measured with the two precisions interleaved (f32, f64, f32, ...) on
+    the same configuration, best of ``repeats`` each: the load of the shared cores drifts over the
+    minutes that separate the sweep's f32 and f64 runs."""
+    ratios = {}
+    for case, run in (("drag", {"knob": "default"}), ("sediment", {"knob": "default", "steps": 2000})):
+        best = {32: float("inf"), 64: float("inf")}
+        for _ in range(repeats):
+            for fp in (32, 64):
+                rows = run_job(case, fp, [run], threads)
+                if rows and "failed" not in rows[0]:
+                    best[fp] = min(best[fp], rows[0]["seconds_per_step_best"])
+        ratios[case] = {"f32_seconds_per_step": best[32], "f64_seconds_per_step": best[64],
+                        "f64_over_f32": best[64] / best[32]}
+    return ratios
+
+
 # ------------------------------------------------------------------------------------ analysis
 def richardson(h: list[float], m: list[float], with_status: bool = False):
     """(extrapolated value, order) from m = m_inf + C h^p: p from the three finest points (bisection on
@@ -672,6 +689,8 @@ def main() -> int:
     parser.add_argument("--sediment-steps", type=int, default=10000, help="sediment run length (quick: / 10)")
     parser.add_argument("--porous-steps", type=int, default=10000, help="porous run length (quick: / 10)")
     parser.add_argument("--replot", metavar="JSON", help="redo the analysis, CSV and plots from a speed_accuracy.json")
+    parser.add_argument("--fp-ratio", action="store_true",
+                        help="only the interleaved f64/f32 cost comparison (writes speed_accuracy_fp_ratio.json)")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--case")
     parser.add_argument("--fp", type=int, default=32)
@@ -685,15 +704,26 @@ def main() -> int:
     t_start = time.perf_counter()
     load_before = os.getloadavg()
     rows = []
+    fp_ratio = None
     if args.replot:  # re-analyse and re-plot a finished run without running anything
         old = json.loads(Path(args.replot).read_text())
         rows = [r for r in old["rows"]]
         load_before = old["meta"]["load_before"]
         t_start -= old["meta"]["total_seconds"]
         args.quick, args.threads = old["meta"]["quick"], old["meta"]["threads"]
+        fp_ratio = old["meta"].get("fp_cost_ratio")
+    elif args.fp_ratio:
+        ratios = fp_cost_ratio(args.threads)
+        OUT.mkdir(parents=True, exist_ok=True)
+        (OUT / "speed_accuracy_fp_ratio.json").write_text(json.dumps(
+            {"time": time.strftime("%Y-%m-%d %H:%M:%S"), "threads": args.threads, "load_before": load_before,
+             "load_after": os.getloadavg(), "ratios": ratios}, indent=2))
+        print(json.dumps(ratios, indent=2))
+        return 0
     else:
         for case, fp, runs in plan(args.quick, args):
             rows += run_job(case, fp, runs, args.threads)
+        fp_ratio = fp_cost_ratio(args.threads, repeats=1 if args.quick else 3)
     refs = finish_errors(rows)
     if "shear" in refs and refs["shear"]["order"] is None:
         ERROR_DEFINITION["shear"] = ("|Omega / Omega_ref - 1|, Omega_ref = the finest f32 run "
@@ -744,6 +774,7 @@ def main() -> int:
             "load_before": load_before, "load_after": os.getloadavg(),
             "total_seconds": time.perf_counter() - t_start, "base": BASE, "time_unit": TIME_UNIT,
             "error_definition": ERROR_DEFINITION, "references": refs, "pareto": front_table,
+            "fp_cost_ratio": fp_ratio,
             "failed": [r for r in rows if "failed" in r]}
     (OUT / "speed_accuracy.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2, default=str))
     for case, front in front_table.items():
