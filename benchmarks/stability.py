@@ -167,13 +167,18 @@ def cavity_scene(tau: float, lid: float, n: int = CAVITY_N, steps: int = 3000):
     return scene
 
 
-def _cavity_point(point) -> dict:
-    tau, lid, steps = point
+def classified_point(build, steps: int) -> dict:
+    """Build a scene, run it through the guarded runner, classify it, and time it."""
     t0 = time.perf_counter()
-    res = run_classified(cavity_scene(tau, lid, steps=steps), steps)
+    res = run_classified(build(), steps)
     res.pop("last_row", None)
     res["seconds"] = time.perf_counter() - t0
     return res
+
+
+def _cavity_point(point) -> dict:
+    tau, lid, steps = point
+    return classified_point(lambda: cavity_scene(tau, lid, steps=steps), steps)
 
 
 def section_cavity(args) -> None:
@@ -182,11 +187,10 @@ def section_cavity(args) -> None:
     points = [(tau, lid) for tau in CAVITY_TAUS for lid in CAVITY_U] + CAVITY_EDGE
     results = in_workers(_cavity_point, [(tau, lid, steps) for tau, lid in points], args)
     for (tau, lid), res in zip(points, results):
-        if True:
-            nu = (tau - 0.5) / 3
-            rows.append({"tau": tau, "nu": nu, "lid_speed": lid, "grid_reynolds": lid / nu,
-                         "reynolds": lid * (CAVITY_N - 1) / nu, **res})
-            print(f"cavity tau={tau:.5f} U={lid}: {res['cls']} at step {res['steps']} {res['message'][:80]}", flush=True)
+        nu = (tau - 0.5) / 3
+        rows.append({"tau": tau, "nu": nu, "lid_speed": lid, "grid_reynolds": lid / nu,
+                     "reynolds": lid * (CAVITY_N - 1) / nu, **res})
+        print(f"cavity tau={tau:.5f} U={lid}: {res['cls']} at step {res['steps']} {res['message'][:80]}", flush=True)
     write("cavity", rows, {"n": CAVITY_N, "steps": steps, "max_mach": MACH_LIMIT})
     plot_cavity(rows, steps)
 
@@ -241,11 +245,7 @@ def porous_scene(tau: float, dp1: float, steps: int):
 
 def _porous_point(point) -> dict:
     tau, dp, steps = point
-    t0 = time.perf_counter()
-    res = run_classified(porous_scene(tau, dp, steps), steps)
-    res.pop("last_row", None)
-    res["seconds"] = time.perf_counter() - t0
-    return res
+    return classified_point(lambda: porous_scene(tau, dp, steps), steps)
 
 
 def section_porous(args) -> None:
@@ -254,11 +254,10 @@ def section_porous(args) -> None:
     points = [(tau, dp) for tau in POROUS_TAUS for dp in POROUS_DP] + POROUS_EDGE
     results = in_workers(_porous_point, [(tau, dp, steps) for tau, dp in points], args)
     for (tau, dp), res in zip(points, results):
-        if True:
-            nu = (tau - 0.5) / 3
-            rows.append({"tau": tau, "nu": nu, "dp1": dp, **res})
-            print(f"porous tau={tau:.4f} dp1={dp}: {res['cls']} at {res['steps']} peak u {res['peak_speed']:.3g} "
-                  f"{res['message'][:80]}", flush=True)
+        nu = (tau - 0.5) / 3
+        rows.append({"tau": tau, "nu": nu, "dp1": dp, **res})
+        print(f"porous tau={tau:.4f} dp1={dp}: {res['cls']} at {res['steps']} peak u {res['peak_speed']:.3g} "
+              f"{res['message'][:80]}", flush=True)
     write("porous", rows, {"steps": steps, "fines": 8, "max_mach": MACH_LIMIT})
     plot_porous(rows, steps)
 
