@@ -36,6 +36,8 @@ class Simulation:
         else:
             self._build_particles(scene)
         self.state = self.model.make_state(scene.initial_density, scene.initial_velocity)
+        if self.coupling is not None:  # the discs' nodes from the start, so step 0's read-outs see them
+            self.coupling.reconstruct_stage()
         self._cache: dict = {}
 
     def _build_particles(self, scene: Scene) -> None:
