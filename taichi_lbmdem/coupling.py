@@ -16,9 +16,14 @@ that a disc reaches becomes a wall node first (it keeps its populations and mass
 unknown directions are closed at u_sl), and a wall node left behind becomes fluid with the
 populations it already carries, which are consistent with the wall velocity there. No node
 jumps from SOLID to FLUID while the disc moves less than one node per step, which the Mach
-guard ensures (|u| < 0.3). A node passing from SOLID to BOUNDARY starts from the rest state,
-which the closure only uses as the reference of its bounce-back fallback. Mass is lost or gained
-only where wall nodes turn SOLID or the reverse; the drift this leaves is measured in the tests.
+guard ensures (|u| < 0.3). A node passing from SOLID to BOUNDARY (uncovered at the disc's
+rear) carries the solid interior's empty state, stored as zero deviations (the rest state);
+:meth:`Coupling.refill` replaces that by the equilibrium at rho = 1 and the local wall velocity
+u_sl before the fluid step, because its neighbours pull from it in that step: rest populations
+there would feed zero momentum into the fluid behind every moving disc (measured: a disc carried
+by a uniform stream then ran 0.2-0.8 % ahead of it; with the refill it moves with the stream to
+round-off). Mass is lost or gained only where wall nodes turn SOLID or the reverse; the drift this
+leaves is measured in the tests.
 """
 
 import dataclasses
@@ -32,6 +37,7 @@ import taichi.math as tm
 from . import runtime
 from .boundary import NodeType
 from .errors import ConfigError
+from .equilibrium import equilibrium_deviation
 from .lattice import CX, CY, Q
 
 # A disc covers the nodes within R + 1/2 of its centre. Its wall nodes, the outer layer of those,
@@ -225,6 +231,7 @@ class Coupling:
     def _fluid_step(self, f: ti.template(), parity: int, drho: ti.template(), vel: ti.template(), pi: ti.template()):
         self.reconstruct()  # 1. node types from the discs' positions, and their wall-node list
         self.fluid.n_surface[None] = ti.min(self.fluid.n_surface[None], self.fluid.surface_capacity)
+        self.refill(f, parity)  # wall nodes the discs uncovered: equilibrium at u_sl
         self.forces.request_moments(1)  # the moments the force scheme reads, recorded by 2.
         self.fluid.fluid_stages(f, parity, drho, vel, pi)  # 2. LBM, discs' wall nodes at u_sl
         self.forces.apply(drho, vel, pi)  # 3. hydrodynamic force and torque
@@ -232,6 +239,24 @@ class Coupling:
         if ti.static(self.fused_dem):  # 4.-5. contacts, gravity and buoyancy, Newton-Euler
             substeps = ti.static(self.particles.n_substeps)
             self.particles.dem_stage(substeps, ti.static(1.0 / substeps))
+
+    @ti.func
+    def refill(self, f: ti.template(), parity: int):
+        """Wall nodes that were SOLID at the last step (their stored deviations are all zero: a
+        solid carries no fluid) get the equilibrium at rho = 1 and the local wall velocity.
+        A fluid node exactly at rest that turns into a wall node looks the same and gets the
+        same treatment, which is also consistent with the wall it now belongs to."""
+        for k in range(self.fluid.n_surface[None]):
+            node = self.fluid.surface_nodes[k]
+            x, y = node[0], node[1]
+            empty = True
+            for i in ti.static(range(Q)):
+                if self.fluid.get(f, parity, i, x, y) != 0.0:
+                    empty = False
+            if empty:
+                g = equilibrium_deviation(0.0, self.particles.velocity_at(self.fluid.owner[x, y], tm.vec2(x, y)))
+                for i in ti.static(range(Q)):
+                    self.fluid.put(f, parity, i, x, y, g[i])
 
     # one launcher per stage, for timing (benchmarks/coupled_stages.py); step() fuses them
     @ti.kernel

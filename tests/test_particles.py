@@ -263,9 +263,10 @@ def test_lone_disc_without_partners_skips_the_contact_pass_and_advects():
     """A single mobile disc in a fully periodic box has nothing to touch: no contact pass and one
     DEM step per fluid step (model no more than the scene needs); with a wall it sub-cycles.
     Physics check: a neutrally buoyant disc in a uniform stream, moving with it, stays at the
-    stream speed (Galilean invariance). It does only approximately: the moving staircase wall
-    and the refill make it run ahead by 0.22 % after 400 steps (D = 8), at most 0.77 % over
-    2000 steps, 0.56 % at D = 16 (not a resolution error). Tolerance 1 % of U; |v_y| 1e-3 U."""
+    stream speed (Galilean invariance of the moving wall and of the refill). Measured in fp64:
+    |v/U - 1| = 6e-14 after 2000 steps (D = 8 and 16). Before the refill at the wall velocity
+    (coupling.Coupling.refill) the uncovered nodes fed rest populations to the fluid and the
+    disc ran 0.2-0.8 % ahead. Tolerance 1e-5 U (f32 round-off), |v_y| < 1e-5 U."""
     speed = 0.04
     scene = Scene("lone", 40, 40, 0.8)
     scene.set_initial(1.0, np.broadcast_to([speed, 0.0], (40, 40, 2)))
@@ -274,7 +275,7 @@ def test_lone_disc_without_partners_skips_the_contact_pass_and_advects():
     assert not sim.particles.contacts_possible and sim.particles.n_substeps == 1
     sim.advance(400)
     snap = sim.particles.snapshot()
-    assert snap["vx"][0] == pytest.approx(speed, rel=0.01) and abs(snap["vy"][0]) < 1e-3 * speed
+    assert snap["vx"][0] == pytest.approx(speed, rel=1e-5) and abs(snap["vy"][0]) < 1e-5 * speed
     walled = Scene("walled", 40, 41, 0.8, walls={Face.BOTTOM: Wall(), Face.TOP: Wall()})
     walled.add_particles([20.0], [20.0], [8.0], [1.0])
     assert Simulation(walled).particles.contacts_possible and Simulation(walled).particles.n_substeps > 1

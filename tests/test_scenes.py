@@ -43,7 +43,9 @@ def test_scene_runs_through_cli(scene, tmp_path, capsys):
 
 def test_sediment_regression_moments():
     """Regression: moments of the disc positions after 2000 steps of the default sediment scene
-    (fp64) against values stored when the scene was validated (scenes/sediment.py defaults).
+    (fp64) against values stored when the scene was validated (scenes/sediment.py defaults;
+    stored again after the refill at the wall velocity, coupling.Coupling.refill, which moved
+    mean y by +0.0055 and the y spread by -0.008).
     The block has fallen ~10 nodes and spread sideways; nothing chaotic has happened yet.
     Tolerance 1e-3 nodes: well above the round-off of a change of summation order, far below
     the effect of any change to the physics (a 1 % change in g moves mean y by ~0.1)."""
@@ -58,4 +60,4 @@ def test_sediment_regression_moments():
     sim.advance(2000)
     pos = sim.particles.pos.to_numpy()
     moments = [pos[:, 0].mean(), pos[:, 1].mean(), pos[:, 0].std(), pos[:, 1].std()]
-    np.testing.assert_allclose(moments, [39.953807527, 51.686105370, 19.631760163, 16.129082777], atol=1e-3)
+    np.testing.assert_allclose(moments, [39.953944869, 51.691649666, 19.631178304, 16.120912127], atol=1e-3)
