@@ -246,6 +246,7 @@ class Coupling:
         solid carries no fluid) get the equilibrium at rho = 1 and the local wall velocity.
         A fluid node exactly at rest that turns into a wall node looks the same and gets the
         same treatment, which is also consistent with the wall it now belongs to."""
+        ti.loop_config(serialize=self.serial)  # a few hundred nodes: cheaper than a thread barrier
         for k in range(self.fluid.n_surface[None]):
             node = self.fluid.surface_nodes[k]
             x, y = node[0], node[1]
