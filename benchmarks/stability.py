@@ -181,16 +181,24 @@ def _cavity_point(point) -> dict:
     return classified_point(lambda: cavity_scene(tau, lid, steps=steps), steps)
 
 
-def section_cavity(args) -> None:
+def tau_sweep(name: str, point_fn, taus, drives, edge, steps: int, drive_key: str, args) -> list[dict]:
+    """Every (tau, drive) pair plus the edge refinement, run in workers; one row per point."""
+    points = [(tau, drive) for tau in taus for drive in drives] + edge
+    results = in_workers(point_fn, [(tau, drive, steps) for tau, drive in points], args)
     rows = []
+    for (tau, drive), res in zip(points, results):
+        rows.append({"tau": tau, "nu": (tau - 0.5) / 3, drive_key: drive, **res})
+        print(f"{name} tau={tau:.5f} {drive_key}={drive}: {res['cls']} at step {res['steps']} "
+              f"peak u {res.get('peak_speed', float('nan')):.3g} {res['message'][:80]}", flush=True)
+    return rows
+
+
+def section_cavity(args) -> None:
     steps = 3000
-    points = [(tau, lid) for tau in CAVITY_TAUS for lid in CAVITY_U] + CAVITY_EDGE
-    results = in_workers(_cavity_point, [(tau, lid, steps) for tau, lid in points], args)
-    for (tau, lid), res in zip(points, results):
-        nu = (tau - 0.5) / 3
-        rows.append({"tau": tau, "nu": nu, "lid_speed": lid, "grid_reynolds": lid / nu,
-                     "reynolds": lid * (CAVITY_N - 1) / nu, **res})
-        print(f"cavity tau={tau:.5f} U={lid}: {res['cls']} at step {res['steps']} {res['message'][:80]}", flush=True)
+    rows = tau_sweep("cavity", _cavity_point, CAVITY_TAUS, CAVITY_U, CAVITY_EDGE, steps, "lid_speed", args)
+    for row in rows:
+        row["grid_reynolds"] = row["lid_speed"] / row["nu"]
+        row["reynolds"] = row["lid_speed"] * (CAVITY_N - 1) / row["nu"]
     write("cavity", rows, {"n": CAVITY_N, "steps": steps, "max_mach": MACH_LIMIT})
     plot_cavity(rows, steps)
 
@@ -215,16 +223,28 @@ def plot_cavity(rows, steps) -> None:
         ys = [0.01] + us + [MACH_LIMIT * CS]
         xs = [edge[us[0]]] + [edge[u] for u in us] + [edge[us[-1]]]
         ax.fill_betweenx(ys, xs, 1.5, color="tab:green", alpha=0.08, label="safe region (measured)")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
     ax.set_xlim(3e-4, 1.5)
     ax.set_ylim(0.01, 0.5)
-    ax.set_xlabel("tau - 1/2  (nu = (tau - 1/2)/3) [lattice units]")
-    ax.set_ylabel("lid speed U [lattice units per step]")
-    ax.set_title(f"lid-driven cavity {CAVITY_N}^2, {steps} steps, BGK: stability map")
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    save_map(fig, ax, "tau - 1/2  (nu = (tau - 1/2)/3) [lattice units]", "lid speed U [lattice units per step]",
+                 f"lid-driven cavity {CAVITY_N}^2, {steps} steps, BGK: stability map", "cavity")
+
+
+def save_map(fig, ax, xlabel: str, ylabel: str, title: str, name: str, log_x: bool = True,
+             legend_beside: bool = True) -> None:
+    """Log axes (y always, x unless log_x=False), labels, the legend (beside the map or inside),
+    and assets/stability_<name>.png."""
+    if log_x:
+        ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title)
+    if legend_beside:
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    else:
+        ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(ASSETS / "stability_cavity.png", dpi=110)
+    fig.savefig(ASSETS / f"stability_{name}.png", dpi=110)
 
 
 # ------------------------------------------------------------------------------ 1b. porous
@@ -249,15 +269,8 @@ def _porous_point(point) -> dict:
 
 
 def section_porous(args) -> None:
-    rows = []
     steps = 1500
-    points = [(tau, dp) for tau in POROUS_TAUS for dp in POROUS_DP] + POROUS_EDGE
-    results = in_workers(_porous_point, [(tau, dp, steps) for tau, dp in points], args)
-    for (tau, dp), res in zip(points, results):
-        nu = (tau - 0.5) / 3
-        rows.append({"tau": tau, "nu": nu, "dp1": dp, **res})
-        print(f"porous tau={tau:.4f} dp1={dp}: {res['cls']} at {res['steps']} peak u {res['peak_speed']:.3g} "
-              f"{res['message'][:80]}", flush=True)
+    rows = tau_sweep("porous", _porous_point, POROUS_TAUS, POROUS_DP, POROUS_EDGE, steps, "dp1", args)
     write("porous", rows, {"steps": steps, "fines": 8, "max_mach": MACH_LIMIT})
     plot_porous(rows, steps)
 
@@ -278,14 +291,8 @@ def plot_porous(rows, steps) -> None:
     if stable:
         x_edge = min(r["tau"] - 0.5 for r in stable)
         ax.axvspan(x_edge, 1.5, color="tab:green", alpha=0.08, label=f"safe region (measured): tau >= {x_edge + 0.5:.2f}")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("tau - 1/2 [lattice units]")
-    ax.set_ylabel("pressure drop dp1 per period [lattice pressure]")
-    ax.set_title(f"porous scene (350 x 100, 8 fines), {steps} steps: stability map")
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    fig.tight_layout()
-    fig.savefig(ASSETS / "stability_porous.png", dpi=110)
+    save_map(fig, ax, "tau - 1/2 [lattice units]", "pressure drop dp1 per period [lattice pressure]",
+                 f"porous scene (350 x 100, 8 fines), {steps} steps: stability map", "porous")
 
 
 # ------------------------------------------------------------------------------ 2. DEM
@@ -603,14 +610,8 @@ def section_gap(args) -> None:
         ax.plot(g, [r["lubrication"] / r["approach_speed"] for r in sel], color=col, ls="--",
                 label=f"lubrication 3 sqrt(2) pi mu (R_eff/h)^1.5, {partner}")
     ax.axvline(1.0, color="k", ls=":", label="gap = 1 dx: the stress circle (R + 1) touches the partner")
-    ax.set_xscale("log")
-    ax.set_yscale("log")
-    ax.set_xlabel("gap h [lattice units]")
-    ax.set_ylabel("hydrodynamic force F_y / approach speed U [lattice units]")
-    ax.set_title("D = 10 disc driven at U = 0.004 onto a wall / a fixed disc (tau = 0.8)")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(ASSETS / "stability_gap.png", dpi=110)
+    save_map(fig, ax, "gap h [lattice units]", "hydrodynamic force F_y / approach speed U [lattice units]",
+             "D = 10 disc driven at U = 0.004 onto a wall / a fixed disc (tau = 0.8)", "gap", legend_beside=False)
 
 
 # ------------------------------------------------------------------------------ 3d. resolution
@@ -659,13 +660,9 @@ def section_resolution(args) -> None:
             label="|F/(mu U) / Drummond-Tahir - 1|: drag at the flow rate (true drag error)")
     ax.axvline(6.0, color="tab:orange", ls="--", label="MIN_RESOLVED_DIAMETER = 6: warning below (mobile discs)")
     ax.axvspan(6.0, 12.5, color="tab:green", alpha=0.05)
-    ax.set_yscale("log")
-    ax.set_xlabel("disc diameter D [lattice units]")
-    ax.set_ylabel("drag error against the momentum balance [%]")
-    ax.set_title("fixed disc in a periodic 40^2 box, tau = 1: drag vs resolution")
-    ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(ASSETS / "stability_resolution.png", dpi=110)
+    save_map(fig, ax, "disc diameter D [lattice units]", "drag error against the momentum balance [%]",
+             "fixed disc in a periodic 40^2 box, tau = 1: drag vs resolution", "resolution", log_x=False,
+             legend_beside=False)
 
 
 SECTIONS = {"cavity": section_cavity, "porous": section_porous, "dem": section_dem, "density": section_density,
