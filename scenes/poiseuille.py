@@ -20,7 +20,8 @@ from taichi_lbmdem.scene import Face, Scene, Wall
 class Params:
     nx: int = 64  # nodes along the flow (period length)
     ny: int = 33  # nodes across, walls included (H = ny - 1)
-    tau: float = 0.8  # BGK relaxation time (nu = (tau - 1/2)/3)
+    tau: float = 0.8  # relaxation time of the shear stress (nu = (tau - 1/2)/3)
+    collision: str = "bgk"  # collision operator: bgk (the paper's), trt or mrt (README, "Collision operators")
     dp: float = 1e-4  # pressure drop per period [lattice pressure]: G = dp / nx
     drive: str = "pressure"  # "pressure" (periodic pressure difference) or "force" (body force G)
     steps: int = 20000  # enough for ~5 viscous times H^2/nu at the defaults
@@ -41,11 +42,11 @@ def build(p: Params) -> Scene:
         raise ConfigError(f"drive={p.drive!r} is unknown; use --set drive=pressure or drive=force")
     walls = {Face.BOTTOM: Wall(), Face.TOP: Wall()}
     if p.drive == "pressure":
-        scene = Scene("poiseuille", p.nx, p.ny, p.tau, steps=p.steps, walls=walls, pressure_drop=p.dp,
-                      output_every=p.output_every)
+        scene = Scene("poiseuille", p.nx, p.ny, p.tau, steps=p.steps, collision=p.collision, walls=walls,
+                      pressure_drop=p.dp, output_every=p.output_every)
     else:
-        scene = Scene("poiseuille", p.nx, p.ny, p.tau, steps=p.steps, walls=walls, body_force=(p.dp / p.nx, 0.0),
-                      output_every=p.output_every)
+        scene = Scene("poiseuille", p.nx, p.ny, p.tau, steps=p.steps, collision=p.collision, walls=walls,
+                      body_force=(p.dp / p.nx, 0.0), output_every=p.output_every)
     exact = exact_profile(p)
 
     def l2_error(sim) -> float:

@@ -47,7 +47,8 @@ THROAT_X = 100  # the column of nodes through the first grains' centres
 class Params:
     nx: int = 350  # lattice nodes along x (the period)
     ny: int = 100  # lattice nodes along y (walls on the outer rows)
-    tau: float = 0.65  # BGK relaxation time; nu = (tau - 1/2)/3
+    tau: float = 0.65  # relaxation time of the shear stress; nu = (tau - 1/2)/3
+    collision: str = "bgk"  # collision operator: bgk (the paper's), trt or mrt (README, "Collision operators")
     model: int = 1  # 1: dp = dp1; 2: dp = 2.5 dp1 (the paper's two models)
     dp1: float = 8e-3  # pressure drop per period of model 1 [lattice pressure]
     fines: int = 36  # number of mobile fines
@@ -103,8 +104,8 @@ def build(p: Params) -> Scene:
         raise ConfigError(f"model={p.model} is unknown; use --set model=1 or model=2")
     dp = p.dp1 * (1.0 if p.model == 1 else 2.5)
     walls = {Face.BOTTOM: Wall(), Face.TOP: Wall()}
-    scene = Scene(f"porous_model{p.model}", p.nx, p.ny, p.tau, steps=p.steps, walls=walls, pressure_drop=dp,
-                  output_every=p.output_every)
+    scene = Scene(f"porous_model{p.model}", p.nx, p.ny, p.tau, steps=p.steps, collision=p.collision, walls=walls,
+                  pressure_drop=dp, output_every=p.output_every)
     fx, fy = fines_layout(p)
     gx, gy = grain_layout(p)
     n_fines = len(fx)

@@ -42,7 +42,8 @@ from taichi_lbmdem.scene import Face, Scene, Wall
 class Params:
     nx: int = 81  # lattice nodes along x (walls on the outer rows)
     ny: int = 81  # lattice nodes along y
-    tau: float = 0.8  # BGK relaxation time; nu = (tau - 1/2)/3
+    tau: float = 0.8  # relaxation time of the shear stress; nu = (tau - 1/2)/3
+    collision: str = "bgk"  # collision operator: bgk (the paper's), trt or mrt (README, "Collision operators")
     rows: int = 5  # rows of discs in the initial packing
     columns: int = 7  # discs per row
     diameter: float = 7.0  # mean disc diameter [lattice units]
@@ -96,7 +97,8 @@ def covered_fraction(x, y, radius, x0, x1, y0, y1, refine: int = 4) -> float:
 
 def build(p: Params) -> Scene:
     walls = {face: Wall() for face in Face}
-    scene = Scene("sediment", p.nx, p.ny, p.tau, steps=p.steps, walls=walls, output_every=p.output_every)
+    scene = Scene("sediment", p.nx, p.ny, p.tau, steps=p.steps, collision=p.collision, walls=walls,
+                  output_every=p.output_every)
     x, y, d = packing(p)
     contact = ContactParams(restitution=p.restitution, friction=p.friction, max_overlap=p.max_overlap,
                             impact_speed=p.impact_speed)

@@ -294,6 +294,14 @@ class SurfaceStress:
     that marks (1) or unmarks (0) the lattice blocks whose pre-collision moments it reads, and a
     ``ti.func apply(drho, vel, pi)`` that writes ``particles.f_hydro`` and ``t_hydro`` of the
     measured discs from those recorded moments.
+
+    The stress with any collision operator: a moment relaxed at rate s leaves the viscous stress
+    -(1 - s/2) times its pre-collision non-equilibrium part (Chapman-Enskog: the post-collision
+    part is (1 - s) of it, and the stress is the average over the step). So
+    sigma = -p I - (1 - s_nu/2) dev(Pi^neq) - (1 - s_b/2) tr(Pi^neq) I / 2, Pi^neq = Pi - p I - rho u u,
+    with s_nu = collision.shear_rate = 1/tau for every operator and s_b = collision.bulk_rate:
+    for BGK and TRT (whose even part carries all of Pi) it is the paper's eq. (5); MRT relaxes the
+    trace at s_e, which adds -((s_nu - s_e)/2) tr(Pi^neq)/2 n to the traction.
     """
 
     kind = CouplingKind.SURFACE_STRESS
@@ -306,9 +314,12 @@ class SurfaceStress:
         self.nx, self.ny = geometry.nx, geometry.ny
         self.measured = geometry.measured
         self.serial = geometry.serial
-        tau = geometry.fluid.cfg.tau
-        self.omega_visc = 1.0 - 0.5 / tau  # (tau - 1/2)/tau in eq. (5)
-        self.inv_2tau = 0.5 / tau
+        # Eq. (5) with the operator's rates (collision.py): the deviatoric stress relaxes at
+        # shear_rate = 1/tau for every operator, its trace at bulk_rate (s_e for MRT)
+        collision = geometry.fluid.collision
+        self.omega_visc = 1.0 - 0.5 * collision.shear_rate  # (tau - 1/2)/tau in eq. (5)
+        self.inv_2tau = 0.5 * collision.shear_rate
+        self.bulk_excess = 0.5 * (collision.shear_rate - collision.bulk_rate)  # (1 - s_e/2) - (1 - s_nu/2)
         # unit normals of the quadrature points, midpoint rule: theta_k = 2 pi (k + 1/2) / N
         theta = 2.0 * np.pi * (np.arange(config.points) + 0.5) / config.points
         self.normals = ti.Vector.field(2, float, shape=config.points)
@@ -379,6 +390,8 @@ class SurfaceStress:
                 c = ti.static(self.omega_visc)
                 sigma_n = tm.vec2(-(a * pressure + c * sxx) * n[0] - c * sxy * n[1],
                                   -c * sxy * n[0] - (a * pressure + c * syy) * n[1])
+                if ti.static(self.bulk_excess != 0.0):  # the trace of Pi^neq = S - p I at its own rate
+                    sigma_n -= ti.static(self.bulk_excess) * 0.5 * (sxx + syy - 2.0 * pressure) * n
                 traction = sigma_n - rho * u * (u - u_p).dot(n)
                 force += traction * d_s
                 torque += radius * (n[0] * traction[1] - n[1] * traction[0]) * d_s

@@ -20,7 +20,7 @@ import taichi.math as tm
 
 from . import runtime
 from .boundary import Face, NodeType, Wall, inamuro_closure
-from .collision import CollisionKind, make_collision
+from .collision import CollisionKind, CollisionParams, collision_kind, make_collision
 from .equilibrium import density_deviation, momentum, second_moment, vec9
 from .errors import ConfigError
 from .lattice import CX, CY, WEIGHTS, Q, equilibrium_numpy
@@ -39,7 +39,8 @@ class FluidConfig:
     periodic left/right. The flow is driven left to right for dp > 0.
     body_force: a uniform force density (F_x, F_y) [lattice], applied with the Guo scheme.
     obstacle: optional boolean mask (nx, ny) of solid nodes (static walls inside the domain).
-    collision: the collision operator.
+    collision: the collision operator (BGK, TRT or MRT; tau sets the shear viscosity for all).
+    collision_params: the TRT magic parameter and the MRT rates (collision.CollisionParams).
     rho0: reference density of the initial state and of the pressure jump's mean level.
     """
 
@@ -51,6 +52,7 @@ class FluidConfig:
     body_force: tuple = (0.0, 0.0)
     obstacle: np.ndarray | None = None
     collision: CollisionKind = CollisionKind.BGK
+    collision_params: CollisionParams = dataclasses.field(default_factory=CollisionParams)
 
     def periodic(self, face: Face) -> bool:
         return face not in self.faces
@@ -74,6 +76,8 @@ class FluidConfig:
             mask = np.asarray(self.obstacle, dtype=bool)
             if mask.shape != (self.nx, self.ny):
                 raise ConfigError(f"obstacle mask has shape {mask.shape}, expected (nx, ny) = ({self.nx}, {self.ny})")
+        collision_kind(self.collision)
+        self.collision_params.validate()
         check_memory(self.nx, self.ny)
 
 
@@ -224,7 +228,7 @@ class FluidModel:
         self.blocks = -(-self.ny // self.lanes)
         self.force = tuple(float(v) for v in cfg.body_force)
         self.with_force = any(v != 0.0 for v in self.force)
-        self.collision = make_collision(cfg.collision, cfg.tau, self.with_force)
+        self.collision = make_collision(cfg.collision, cfg.tau, self.with_force, cfg.collision_params)
         self.periodic_x = cfg.periodic(Face.LEFT)
         self.periodic_y = cfg.periodic(Face.BOTTOM)
         self.with_pressure_jump = float(cfg.pressure_drop) != 0.0

@@ -34,11 +34,11 @@ from collections.abc import Callable
 import numpy as np
 
 from .boundary import Face, Wall
-from .collision import CollisionKind
+from .collision import CollisionKind, CollisionParams, collision_kind
 from .errors import ConfigError
 from .fluid import FluidConfig
 
-__all__ = ["CollisionKind", "Face", "Scene", "Wall"]
+__all__ = ["CollisionKind", "CollisionParams", "Face", "Scene", "Wall"]
 
 @dataclasses.dataclass
 class ParticleSpec:
@@ -69,7 +69,9 @@ class Scene:
 
     Parameters (lattice units unless stated):
         name: scene name written to summary.json.
-        nx, ny: grid nodes. tau: BGK relaxation time (> 1/2).
+        nx, ny: grid nodes. tau: relaxation time of the shear stress (> 1/2), nu = (tau - 1/2)/3.
+        collision: "bgk" (default), "trt" or "mrt" (README, "Collision operators");
+        collision_params: TRT's magic parameter and the MRT rates (default CollisionParams()).
         walls: {Face: Wall}; faces not given are periodic (in opposite pairs).
         pressure_drop: p(left) - p(right) per period along x (periodic left/right only).
         body_force: uniform force density (F_x, F_y), Guo forcing.
@@ -96,6 +98,7 @@ class Scene:
         body_force: tuple[float, float] = (0.0, 0.0),
         obstacle: np.ndarray | None = None,
         collision: CollisionKind | str = CollisionKind.BGK,
+        collision_params: CollisionParams | None = None,
         output_every: int = 100,
         max_mach: float = 0.5,
         time_step: float = 1.0,
@@ -109,7 +112,8 @@ class Scene:
             pressure_drop=float(pressure_drop),
             body_force=tuple(float(v) for v in body_force),
             obstacle=None if obstacle is None else np.asarray(obstacle, dtype=bool),
-            collision=CollisionKind(collision),
+            collision=collision_kind(collision),
+            collision_params=collision_params or CollisionParams(),
         )
         self.fluid.validate()  # fail on bad input before the scene derives anything from it
         self.steps = int(steps)
