@@ -68,23 +68,27 @@ class CollisionParams:
     s_e: MRT rate of the energy moment e (the trace of the stress), in (0, 2): the bulk viscosity
         is zeta = (1/s_e - 1/2)/3 (sigma'_trace = 2 rho zeta div u); s_e = 1/tau gives zeta = nu.
     s_eps: MRT rate of the energy-squared moment epsilon (fourth order, a ghost), in (0, 2).
-    s_q: MRT rate of the energy fluxes q_x, q_y (third order, ghosts), in (0, 2).
+    s_q: MRT rate of the energy fluxes q_x, q_y (third order, ghosts), in (0, 2), or None (the
+        default): the TRT odd rate omega-(Lambda) (the same wall location as TRT; with
+        Lambda = 3/16 the fixed-disc drag error is 0.13 % at tau = 1 against -1.5 % at
+        Lallemand & Luo's s_q = 1.9), but not below MRT_MIN_Q_RATE.
 
-    The MRT defaults were chosen on the stability maps of benchmarks/stability.py (README,
-    "Collision operators"): fixed ghost rates that stay away from 0 and 2 as tau -> 1/2.
+    The defaults come from the stability maps (README, "Collision operators"): near tau = 1/2
+    the 33^2 cavity stays stable at U = 0.1 only if e and eps relax clearly below 2 (s_e,
+    s_eps = 1-1.64) and q neither near 0 nor near 2 (0.1 < s_q < 0.5).
     """
 
     magic: float = 3.0 / 16.0
-    s_e: float = 1.64
+    s_e: float = 1.4
     s_eps: float = 1.54
-    s_q: float = 1.9
+    s_q: float | None = None
 
     def validate(self) -> None:
         if not self.magic > 0.0:
             raise ConfigError(f"TRT magic parameter Lambda={self.magic} must be > 0; use 3/16 (the default) or 1/4")
         for name in ("s_e", "s_eps", "s_q"):
             value = getattr(self, name)
-            if not 0.0 < value < 2.0:
+            if value is not None and not 0.0 < value < 2.0:
                 raise ConfigError(f"MRT relaxation rate {name}={value} must lie in (0, 2); use e.g. {name}=1.0")
 
 
@@ -161,6 +165,11 @@ class BGK:
                 ey = 3.0 * (CY[i] - uy) + 9.0 * cu * CY[i]
                 out[i] += (1.0 - 0.5 * omega) * WEIGHTS[i] * (ex * force[0] + ey * force[1])
         return out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8], drho, ux, uy
+
+
+# The slowest default rate of MRT's energy fluxes: at tau = 0.505 the 33^2 cavity at U = 0.1 is
+# stable for s_q = 0.1-0.3 (s_e = 1.4, s_eps = 1.54) and diverges for s_q <= 0.05.
+MRT_MIN_Q_RATE = 0.2
 
 
 def trt_odd_rate(tau: float, magic: float) -> float:
@@ -242,6 +251,13 @@ MRT_ROWS = tuple(tuple(int(v) for v in row) for row in MRT_M.round().astype(int)
 E, EPS, JX, QX, JY, QY, PXX, PXY = 1, 2, 3, 4, 5, 6, 7, 8  # moment indices
 
 
+def mrt_q_rate(tau: float, params: CollisionParams) -> float:
+    """s_q as set, or by default max(omega-(Lambda), MRT_MIN_Q_RATE) (CollisionParams.s_q)."""
+    if params.s_q is not None:
+        return float(params.s_q)
+    return max(trt_odd_rate(tau, params.magic), MRT_MIN_Q_RATE)
+
+
 @ti.data_oriented
 class MRT(BGK):
     """Multiple-relaxation-time operator, D2Q9 (Lallemand & Luo, Phys. Rev. E 61, 6546, 2000).
@@ -251,7 +267,7 @@ class MRT(BGK):
     p_xy^eq = rho u_x u_y (= M f^eq exactly, so all rates equal to 1/tau is BGK), each at its own rate:
     m* = m - S (m - m^eq) + (I - S/2) Psi, f* = M^-1 m*, with S = diag(-, s_e, s_eps, -, s_q, -, s_q,
     1/tau, 1/tau): the shear moments p_xx, p_xy at 1/tau (nu = (tau - 1/2)/3), the others from
-    CollisionParams. Psi = M S_Guo are the moments of the Guo source (Guo & Zheng 2008):
+    CollisionParams (s_q by default tied to tau, :func:`mrt_q_rate`). Psi = M S_Guo are the moments of the Guo source (Guo & Zheng 2008):
     (0, 6 u.F, -6 u.F, F_x, -F_x, F_y, -F_y, 2 (u_x F_x - u_y F_y), u_x F_y + u_y F_x); the conserved
     momentum gains F (its rate drops out: j* = j + F for any rate since j^eq = j + F/2).
 
@@ -266,7 +282,8 @@ class MRT(BGK):
         super().__init__(tau, with_force)
         params = params or CollisionParams()
         params.validate()
-        self.s_e, self.s_eps, self.s_q = float(params.s_e), float(params.s_eps), float(params.s_q)
+        self.s_e, self.s_eps = float(params.s_e), float(params.s_eps)
+        self.s_q = mrt_q_rate(self.tau, params)
 
     @property
     def bulk_rate(self) -> float:

@@ -17,8 +17,8 @@ import taichi as ti
 import taichi.math as tm
 
 from taichi_lbmdem import equilibrium, runtime
-from taichi_lbmdem.collision import (BGK, MRT, TRT, CollisionKind, CollisionParams, make_collision, mrt_matrix,
-                                     trt_odd_rate)
+from taichi_lbmdem.collision import (BGK, MRT, MRT_MIN_Q_RATE, TRT, CollisionKind, CollisionParams, make_collision,
+                                     mrt_matrix, mrt_q_rate, trt_odd_rate)
 from taichi_lbmdem.errors import ConfigError
 from taichi_lbmdem.lattice import OPPOSITE, C, Q, W, equilibrium_numpy
 
@@ -75,7 +75,8 @@ def numpy_trt(f, tau, magic, force=None):
 
 def mrt_rates(tau, params: CollisionParams) -> np.ndarray:
     """diag(S) over (rho, e, eps, jx, qx, jy, qy, pxx, pxy); the conserved ones at 1 (they drop out)."""
-    return np.array([1.0, params.s_e, params.s_eps, 1.0, params.s_q, 1.0, params.s_q, 1.0 / tau, 1.0 / tau])
+    s_q = mrt_q_rate(tau, params)
+    return np.array([1.0, params.s_e, params.s_eps, 1.0, s_q, 1.0, s_q, 1.0 / tau, 1.0 / tau])
 
 
 def numpy_mrt(f, tau, params, force=None):
@@ -280,6 +281,19 @@ def test_guo_source_moments(kind):
         moments = source @ mrt_matrix().T
         for k in (1, 2, 4, 6, 7, 8):
             np.testing.assert_allclose(moments[:, k], (1 - s[k] / 2) * psi[:, k], atol=roundoff())
+
+
+def test_mrt_default_q_rate_follows_the_magic_parameter_with_a_floor():
+    """CollisionParams.s_q = None: s_q = max(omega-(Lambda), MRT_MIN_Q_RATE), the TRT odd rate
+    (Lambda = 3/16: 8 (2 - s_nu)/(8 - s_nu), Ginzburg's exact mid-link wall) down to the floor
+    0.2 that the cavity needs near tau = 1/2. Exact arithmetic (1e-15)."""
+    default = CollisionParams()
+    for tau in (0.6, 0.8, 1.0, 2.0):
+        s_nu = 1.0 / tau
+        assert mrt_q_rate(tau, default) == pytest.approx(8 * (2 - s_nu) / (8 - s_nu), rel=1e-15)
+    assert mrt_q_rate(0.505, default) == MRT_MIN_Q_RATE == 0.2
+    assert mrt_q_rate(0.505, CollisionParams(s_q=1.9)) == 1.9
+    assert make_collision("mrt", 0.8, False).s_q == pytest.approx(trt_odd_rate(0.8, 3 / 16))
 
 
 def test_operator_properties_used_by_the_stress():
