@@ -10,8 +10,12 @@ Each section sweeps a few parameters on small grids and classifies every point:
 
 Sections (``--only`` picks some; default all):
 
-- ``cavity``: lid-driven cavity (33^2), tau - 1/2 from 5e-4 to 1 against the lid speed U;
-- ``porous``: scenes/porous.py (fewer fines, 1500 steps), tau against the pressure drop dp1;
+- ``cavity``: lid-driven cavity (33^2), tau - 1/2 from 5e-4 to 1 against the lid speed U, per
+  collision operator (``--operators bgk,trt,mrt``);
+- ``porous``: scenes/porous.py (fewer fines, 1500 steps), tau against the pressure drop dp1, per
+  operator;
+- ``settling``: a disc of D = 20 settling in a closed channel 10 D wide, tau against the Galilei
+  number, per operator; each run stops at terminal speed, near the bottom, or at a guard;
 - ``dem``: one disc hitting a wall, no fluid: contact stiffness k_n against the DEM step h, for
   two restitutions; measured restitution against the asked one, and what the constructor does
   with substeps = 1/h;
@@ -22,6 +26,10 @@ Sections (``--only`` picks some; default all):
 - ``resolution``: a fixed disc of D = 2 ... 12 in a periodic box: drag against the momentum balance.
 
     python benchmarks/stability.py [--only cavity,dem] [--threads 1] [--fp 64]
+    python benchmarks/stability.py --only settling --operators mrt --taus 0.51 --drives 50 --merge
+
+The tau maps are long (the settling map most): ``--taus`` and ``--drives`` run a subset of a
+map, and ``--merge`` adds it to the points already in benchmarks/out before the chart is redrawn.
 
 Writes benchmarks/out/stability_<section>.csv and .json, and assets/stability_<section>.png.
 """
@@ -149,19 +157,82 @@ def in_workers(fn, points, args) -> list:
         return pool.map(fn, points, chunksize=1)
 
 
+# ------------------------------------------------------------------------------ 1. tau maps per operator
+OPERATORS = ("bgk", "trt", "mrt")
+OPERATOR_COLOUR = {"bgk": "tab:blue", "trt": "tab:orange", "mrt": "tab:green"}
+
+
+def tau_sweep(name: str, point_fn, taus, drives, edges: dict, steps: int, drive_key: str, args) -> list[dict]:
+    """Every (operator, tau, drive) of the coarse grid plus each operator's edge refinement, run in
+    workers; one row per point. ``--taus`` / ``--drives`` replace the grid and drop the refinement
+    (a subset run, merged into the earlier rows with ``--merge``)."""
+    if args.taus or args.drives:
+        taus = args.taus or taus
+        drives = args.drives or drives
+        edges = {}
+    points = [(op, tau, drive) for op in args.operators for tau in taus for drive in drives]
+    points += [(op, tau, drive) for op in args.operators for tau, drive in edges.get(op, [])]
+    results = in_workers(point_fn, [(op, tau, drive, steps) for op, tau, drive in points], args)
+    rows = []
+    for (op, tau, drive), res in zip(points, results):
+        rows.append({"collision": op, "tau": tau, "nu": (tau - 0.5) / 3, drive_key: drive, **res})
+        print(f"{name} {op} tau={tau:.5f} {drive_key}={drive}: {res['cls']} at step {res['steps']} "
+              f"peak u {res.get('peak_speed', float('nan')):.3g} {res['message'][:80]}", flush=True)
+    return rows
+
+
+def merged(name: str, rows: list[dict], keys: tuple, args, defaults: dict | None = None) -> list[dict]:
+    """With --merge: the rows of benchmarks/out/stability_<name>.json, those at the same keys
+    replaced by the new ones; without: the new rows. ``defaults`` fills keys that older rows lack
+    (rows written before the operator axis are BGK's)."""
+    path = OUT / f"stability_{name}.json"
+    if not args.merge or not path.exists():
+        return rows
+    defaults = {"collision": "bgk", **(defaults or {})}
+    old = json.loads(path.read_text())["rows"]
+    for r in old:
+        for k, v in defaults.items():
+            r.setdefault(k, v)
+    new = {tuple(r[k] for k in keys) for r in rows}
+    return [r for r in old if tuple(r[k] for k in keys) not in new] + rows
+
+
+def operator_panels(plt, operators):
+    fig, axes = plt.subplots(1, len(operators), figsize=(4.6 * len(operators) + 3.0, 5.2), sharey=True, squeeze=False)
+    return fig, dict(zip(operators, axes[0]))
+
+
+def present_operators(rows) -> list[str]:
+    return [op for op in OPERATORS if any(r.get("collision", "bgk") == op for r in rows)]
+
+
+def smallest_stable(rows, drive_key: str) -> dict:
+    """{drive: smallest stable tau - 1/2} over the stable rows."""
+    edge = {}
+    for r in rows:
+        if r["cls"] == "stable":
+            edge[r[drive_key]] = min(edge.get(r[drive_key], 9.0), r["tau"] - 0.5)
+    return edge
+
+
 # ------------------------------------------------------------------------------ 1a. cavity
 CAVITY_N = 33
 CAVITY_TAUS = [0.5 + d for d in np.geomspace(5e-4, 1.0, 8)]
 CAVITY_U = [0.02, 0.05, 0.1, 0.2, 0.28, 0.35]
-# refinement around the edge found by the coarse sweep (unstable at tau = 0.538, stable at 0.614)
-CAVITY_EDGE = [(tau, lid) for tau in (0.55, 0.565, 0.58, 0.595) for lid in (0.02, 0.1, 0.2)]
+# refinement around each operator's edge found by its coarse sweep (BGK: unstable at
+# tau = 0.538, stable at 0.614; TRT and MRT: unstable at 0.5044, stable at 0.5129)
+CAVITY_EDGE = {
+    "bgk": [(tau, lid) for tau in (0.55, 0.565, 0.58, 0.595) for lid in (0.02, 0.1, 0.2)],
+    "trt": [(tau, lid) for tau in (0.505, 0.51) for lid in (0.02, 0.05, 0.1, 0.2)],
+    "mrt": [(tau, lid) for tau in (0.502, 0.505, 0.51) for lid in (0.02, 0.05, 0.1, 0.2)],
+}
 
 
-def cavity_scene(tau: float, lid: float, n: int = CAVITY_N, steps: int = 3000):
+def cavity_scene(tau: float, lid: float, n: int = CAVITY_N, steps: int = 3000, collision: str = "bgk"):
     from taichi_lbmdem.scene import Face, Scene, Wall
 
     walls = {Face.LEFT: Wall(), Face.RIGHT: Wall(), Face.BOTTOM: Wall(), Face.TOP: Wall((lid, 0.0))}
-    scene = Scene("cavity", n, n, tau, steps=steps, walls=walls, output_every=100)
+    scene = Scene("cavity", n, n, tau, steps=steps, walls=walls, output_every=100, collision=collision)
     c = n // 2
     scene.add_diagnostic("centre_u", lambda sim: float(sim.velocity()[c, c, 0]))
     return scene
@@ -177,20 +248,8 @@ def classified_point(build, steps: int) -> dict:
 
 
 def _cavity_point(point) -> dict:
-    tau, lid, steps = point
-    return classified_point(lambda: cavity_scene(tau, lid, steps=steps), steps)
-
-
-def tau_sweep(name: str, point_fn, taus, drives, edge, steps: int, drive_key: str, args) -> list[dict]:
-    """Every (tau, drive) pair plus the edge refinement, run in workers; one row per point."""
-    points = [(tau, drive) for tau in taus for drive in drives] + edge
-    results = in_workers(point_fn, [(tau, drive, steps) for tau, drive in points], args)
-    rows = []
-    for (tau, drive), res in zip(points, results):
-        rows.append({"tau": tau, "nu": (tau - 0.5) / 3, drive_key: drive, **res})
-        print(f"{name} tau={tau:.5f} {drive_key}={drive}: {res['cls']} at step {res['steps']} "
-              f"peak u {res.get('peak_speed', float('nan')):.3g} {res['message'][:80]}", flush=True)
-    return rows
+    op, tau, lid, steps = point
+    return classified_point(lambda: cavity_scene(tau, lid, steps=steps, collision=op), steps)
 
 
 def section_cavity(args) -> None:
@@ -199,34 +258,56 @@ def section_cavity(args) -> None:
     for row in rows:
         row["grid_reynolds"] = row["lid_speed"] / row["nu"]
         row["reynolds"] = row["lid_speed"] * (CAVITY_N - 1) / row["nu"]
+    rows = merged("cavity", rows, ("collision", "tau", "lid_speed"), args)
     write("cavity", rows, {"n": CAVITY_N, "steps": steps, "max_mach": MACH_LIMIT})
     plot_cavity(rows, steps)
 
 
 def plot_cavity(rows, steps) -> None:
     plt = plt_module()
-    fig, ax = plt.subplots(figsize=(11, 5.5))
-    x = [r["tau"] - 0.5 for r in rows]
-    y = [r["lid_speed"] for r in rows]
-    scatter_classes(ax, x, y, [r["cls"] for r in rows])
+    operators = present_operators(rows)
+    fig, axes = operator_panels(plt, operators)
     nus = np.geomspace(3e-4, 1.2, 50)
-    ax.axhline(MACH_LIMIT * CS, color="tab:orange", ls="--", label=f"Mach guard: U = {MACH_LIMIT} c_s = {MACH_LIMIT * CS:.3f}")
-    for re_g, ls in ((1.0, ":"), (10.0, "-.")):
-        ax.plot(nus, re_g * nus / 3, ls=ls, color="k", lw=1, label=f"grid Reynolds U dx / nu = {re_g:g}")
-    stable = [r for r in rows if r["cls"] == "stable"]
-    if stable:  # the measured edge: the smallest tau - 1/2 that was stable at each U
-        edge = {}
-        for r in stable:
-            edge[r["lid_speed"]] = min(edge.get(r["lid_speed"], 9.0), r["tau"] - 0.5)
-        us = sorted(edge)
-        ax.plot([edge[u] for u in us], us, color="tab:green", lw=2, alpha=0.5, label="measured edge (smallest stable tau)")
-        ys = [0.01] + us + [MACH_LIMIT * CS]
-        xs = [edge[us[0]]] + [edge[u] for u in us] + [edge[us[-1]]]
-        ax.fill_betweenx(ys, xs, 1.5, color="tab:green", alpha=0.08, label="safe region (measured)")
-    ax.set_xlim(3e-4, 1.5)
-    ax.set_ylim(0.01, 0.5)
-    save_map(fig, ax, "tau - 1/2  (nu = (tau - 1/2)/3) [lattice units]", "lid speed U [lattice units per step]",
-                 f"lid-driven cavity {CAVITY_N}^2, {steps} steps, BGK: stability map", "cavity")
+    for op, ax in axes.items():
+        mine = [r for r in rows if r.get("collision", "bgk") == op]
+        scatter_classes(ax, [r["tau"] - 0.5 for r in mine], [r["lid_speed"] for r in mine], [r["cls"] for r in mine])
+        ax.axhline(MACH_LIMIT * CS, color="tab:orange", ls="--",
+                   label=f"Mach guard: U = {MACH_LIMIT} c_s = {MACH_LIMIT * CS:.3f}")
+        for re_g, ls in ((1.0, ":"), (10.0, "-.")):
+            ax.plot(nus, re_g * nus / 3, ls=ls, color="k", lw=1, label=f"grid Reynolds U dx / nu = {re_g:g}")
+        edge = smallest_stable(mine, "lid_speed")
+        if edge:  # the measured edge: the smallest tau - 1/2 that was stable at each U
+            us = sorted(edge)
+            ax.plot([edge[u] for u in us], us, color="tab:green", lw=2, alpha=0.5,
+                    label="measured edge (smallest stable tau)")
+            ys = [0.01] + us + [MACH_LIMIT * CS]
+            xs = [edge[us[0]]] + [edge[u] for u in us] + [edge[us[-1]]]
+            ax.fill_betweenx(ys, xs, 1.5, color="tab:green", alpha=0.08, label="safe region (measured)")
+        ax.set_xlim(3e-4, 1.5)
+        ax.set_ylim(0.01, 0.5)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_title(op.upper())
+        ax.set_xlabel("tau - 1/2  (nu = (tau - 1/2)/3)")
+    save_panels(fig, axes, "lid speed U [lattice units per step]",
+                f"lid-driven cavity {CAVITY_N}^2, {steps} steps: stability map per collision operator", "cavity")
+
+
+def save_panels(fig, axes: dict, ylabel: str, title: str, name: str) -> None:
+    """The shared y label, one legend beside the last panel, the title, assets/stability_<name>.png."""
+    first = next(iter(axes.values()))
+    first.set_ylabel(ylabel)
+    handles, labels = {}, []
+    for ax in axes.values():
+        for hd, lb in zip(*ax.get_legend_handles_labels()):
+            if lb not in handles:
+                handles[lb] = hd
+                labels.append(lb)
+    list(axes.values())[-1].legend([handles[lb] for lb in labels], labels, fontsize=7, loc="upper left",
+                                   bbox_to_anchor=(1.02, 1.0))
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(ASSETS / f"stability_{name}.png", dpi=110)
 
 
 def save_map(fig, ax, xlabel: str, ylabel: str, title: str, name: str, log_x: bool = True,
@@ -250,49 +331,178 @@ def save_map(fig, ax, xlabel: str, ylabel: str, title: str, name: str, log_x: bo
 # ------------------------------------------------------------------------------ 1b. porous
 POROUS_TAUS = [0.5 + d for d in (0.003, 0.02, 0.15, 1.0)]
 POROUS_DP = [2e-3, 8e-3, 3e-2, 1e-1]
-# refinement around the edge found by the coarse sweep (unstable at tau = 0.52, stable at 0.65)
-POROUS_EDGE = [(tau, dp) for tau in (0.55, 0.6) for dp in (8e-3, 3e-2)]
+# refinement around each operator's edge found by its coarse sweep (BGK: unstable at tau = 0.52,
+# stable at 0.65)
+POROUS_EDGE = {
+    "bgk": [(tau, dp) for tau in (0.55, 0.6) for dp in (8e-3, 3e-2)],
+    "trt": [(tau, dp) for tau in (0.51,) for dp in (8e-3, 2e-2, 3e-2)],
+    "mrt": [(tau, dp) for tau in (0.51,) for dp in (8e-3, 2e-2, 3e-2)],
+}
 
 
-def porous_scene(tau: float, dp1: float, steps: int):
+def porous_scene(tau: float, dp1: float, steps: int, collision: str = "bgk"):
     from taichi_lbmdem.loader import build_scene
 
     scene, _ = build_scene(str(ROOT / "scenes" / "porous.py"),
                            [f"tau={tau!r}", f"dp1={dp1!r}", "fines=8", f"steps={steps}", "output_every=100",
-                            "frame_every=0", "stress_points=50"])
+                            "frame_every=0", "stress_points=50", f"collision={collision}"])
     return scene
 
 
 def _porous_point(point) -> dict:
-    tau, dp, steps = point
-    return classified_point(lambda: porous_scene(tau, dp, steps), steps)
+    op, tau, dp, steps = point
+    return classified_point(lambda: porous_scene(tau, dp, steps, op), steps)
 
 
 def section_porous(args) -> None:
-    steps = 1500
+    steps = args.porous_steps
     rows = tau_sweep("porous", _porous_point, POROUS_TAUS, POROUS_DP, POROUS_EDGE, steps, "dp1", args)
+    for row in rows:
+        row["run_steps"] = steps
+    rows = merged("porous", rows, ("collision", "tau", "dp1", "run_steps"), args, {"run_steps": 1500})
     write("porous", rows, {"steps": steps, "fines": 8, "max_mach": MACH_LIMIT})
     plot_porous(rows, steps)
 
 
 def plot_porous(rows, steps) -> None:
     plt = plt_module()
-    fig, ax = plt.subplots(figsize=(11, 5.5))
-    x = [r["tau"] - 0.5 for r in rows]
-    scatter_classes(ax, x, [r["dp1"] for r in rows], [r["cls"] for r in rows])
+    operators = present_operators(rows)
+    fig, axes = operator_panels(plt, operators)
     # Mach line: in Stokes flow u_max = C dp / nu; C fitted on the stable points
     fits = [r["peak_speed"] * r["nu"] / r["dp1"] for r in rows if r["cls"] == "stable" and r["peak_speed"] > 0]
-    if fits:
-        c = float(np.median(fits))
-        nus = np.geomspace(5e-4, 1.0, 50) / 3
-        ax.plot(nus * 3, MACH_LIMIT * CS * nus / c, "--", color="tab:orange",
-                label=f"Mach guard if u_max = C dp/nu (C = {c:.3g} fitted on stable points)")
-    stable = [r for r in rows if r["cls"] == "stable"]
-    if stable:
-        x_edge = min(r["tau"] - 0.5 for r in stable)
-        ax.axvspan(x_edge, 1.5, color="tab:green", alpha=0.08, label=f"safe region (measured): tau >= {x_edge + 0.5:.2f}")
-    save_map(fig, ax, "tau - 1/2 [lattice units]", "pressure drop dp1 per period [lattice pressure]",
-                 f"porous scene (350 x 100, 8 fines), {steps} steps: stability map", "porous")
+    for op, ax in axes.items():
+        mine = [r for r in rows if r.get("collision", "bgk") == op]
+        longer = [r for r in mine if r.get("run_steps", steps) > steps]
+        scatter_classes(ax, [r["tau"] - 0.5 for r in mine], [r["dp1"] for r in mine], [r["cls"] for r in mine])
+        for r in longer:
+            ax.annotate(f"{r['run_steps']} steps", (r["tau"] - 0.5, r["dp1"]), fontsize=6, xytext=(5, 5),
+                        textcoords="offset points")
+        if fits:
+            c = float(np.median(fits))
+            nus = np.geomspace(5e-4, 1.0, 50) / 3
+            ax.plot(nus * 3, MACH_LIMIT * CS * nus / c, "--", color="tab:orange",
+                    label=f"Mach guard if u_max = C dp/nu (C = {c:.3g} fitted on stable points)")
+        ax.axhline(8e-3 * 2.5, color="tab:gray", ls=":", label="model 2: dp = 2.5 x 8e-3")
+        stable = [r for r in mine if r["cls"] == "stable"]
+        if stable:
+            x_edge = min(r["tau"] - 0.5 for r in stable)
+            ax.axvspan(x_edge, 1.5, color="tab:green", alpha=0.08, label="stable region (measured)")
+            ax.annotate(f"tau >= {x_edge + 0.5:.3g}", (x_edge, 1.1e-3), fontsize=8)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_title(op.upper())
+        ax.set_xlabel("tau - 1/2")
+    save_panels(fig, axes, "pressure drop dp1 per period [lattice pressure]",
+                f"porous scene (350 x 100, 8 fines), {steps} steps: stability map per collision operator", "porous")
+
+
+# ------------------------------------------------------------------------------ 1c. settling
+# A disc of D = 20 settling from rest down the middle of a closed channel 10 D wide and
+# SETTLING_HEIGHT D tall, rho_s / rho_f = 2, at a Galilei number Ga = sqrt((rho_s/rho_f - 1) g D^3) / nu.
+SETTLING_D = 20.0
+SETTLING_HEIGHT = 20  # channel height in diameters
+SETTLING_RATIO = 2.0
+SETTLING_TAUS = [0.51, 0.52, 0.55, 0.6, 0.7]
+SETTLING_GA = [10.0, 30.0, 55.0, 80.0]
+SETTLING_EDGE: dict = {}
+TERMINAL_CHANGE = 0.01  # terminal: the speed changed by less than 1 % over the last diameter travelled
+
+
+def settling_gravity(tau: float, ga: float, d: float = SETTLING_D, ratio: float = SETTLING_RATIO) -> float:
+    """g from Ga = sqrt((rho_s/rho_f - 1) g D^3) / nu, nu = (tau - 1/2)/3."""
+    nu = (tau - 0.5) / 3.0
+    return ga * ga * nu * nu / ((ratio - 1.0) * d**3)
+
+
+def settling_scene(tau: float, ga: float, collision: str = "bgk", d: float = SETTLING_D,
+                   height: int = SETTLING_HEIGHT):
+    from taichi_lbmdem.scene import Face, Scene, Wall
+
+    nx, ny = int(10 * d) + 1, int(height * d) + 1
+    scene = Scene("settling", nx, ny, tau, walls={f: Wall() for f in Face}, output_every=100, collision=collision)
+    scene.add_particles([(nx - 1) / 2], [ny - 1 - 1.5 * d], [d], [SETTLING_RATIO],
+                        gravity=(0.0, -settling_gravity(tau, ga, d)))
+    return scene
+
+
+def settling_run(point) -> dict:
+    """Run until terminal speed (TERMINAL_CHANGE over one diameter, after 4 D of travel), the disc
+    3 D above the bottom, or a guard; the guards of runner.check_state every 100 steps."""
+    from taichi_lbmdem.errors import DivergenceError
+    from taichi_lbmdem.runner import check_state
+    from taichi_lbmdem.simulation import Simulation
+
+    op, tau, ga, max_steps = point
+    t0 = time.perf_counter()
+    scene = settling_scene(tau, ga, op)
+    sim = Simulation(scene)
+    nu = (tau - 0.5) / 3.0
+    y0 = float(sim.particles.pos.to_numpy()[0, 1])
+    track, cls, message, terminal = [], "stable", "", False
+    while sim.step_count < max_steps:
+        sim.advance(100)
+        try:
+            check_state(sim, MACH_LIMIT)
+        except DivergenceError as exc:
+            cls, message = "guard:" + guard_kind(str(exc)), str(exc)
+            break
+        y = float(sim.particles.pos.to_numpy()[0, 1])
+        v = -float(sim.particles.vel.to_numpy()[0, 1])
+        track.append((y, v))
+        back = [vv for yy, vv in track if yy >= y + SETTLING_D]  # the speed one diameter higher up
+        if y0 - y > 4 * SETTLING_D and back and abs(v - back[-1]) < TERMINAL_CHANGE * v:
+            terminal = True
+            break
+        if y < 3.5 * SETTLING_D:
+            break
+    speed = track[-1][1] if track else float("nan")
+    return {"cls": cls, "message": message, "steps": sim.step_count, "terminal": terminal,
+            "settling_speed": speed, "particle_reynolds": speed * SETTLING_D / nu,
+            "travelled_D": (y0 - track[-1][0]) / SETTLING_D if track else 0.0,
+            "max_speed": sim.max_speed() if cls == "stable" else float("nan"), "gravity": settling_gravity(tau, ga),
+            "seconds": time.perf_counter() - t0}
+
+
+def section_settling(args) -> None:
+    taus = args.taus or SETTLING_TAUS
+    gas = args.drives or SETTLING_GA
+    points = [(op, tau, ga) for op in args.operators for tau in taus for ga in gas]
+    if not (args.taus or args.drives):
+        points += [(op, tau, ga) for op in args.operators for tau, ga in SETTLING_EDGE.get(op, [])]
+    results = in_workers(settling_run, [(op, tau, ga, args.settling_steps) for op, tau, ga in points], args)
+    rows = []
+    for (op, tau, ga), res in zip(points, results):
+        rows.append({"collision": op, "tau": tau, "nu": (tau - 0.5) / 3, "galilei": ga, **res})
+        print(f"settling {op} tau={tau} Ga={ga}: {res['cls']} at step {res['steps']}, terminal {res['terminal']}, "
+              f"Re_p {res['particle_reynolds']:.3g}, travelled {res['travelled_D']:.1f} D {res['message'][:70]}",
+              flush=True)
+    rows = merged("settling", rows, ("collision", "tau", "galilei"), args)
+    meta = {"D": SETTLING_D, "width_D": 10, "height_D": SETTLING_HEIGHT, "density_ratio": SETTLING_RATIO,
+            "max_steps": args.settling_steps, "terminal_change": TERMINAL_CHANGE}
+    write("settling", rows, meta)
+    plot_settling(rows)
+
+
+def plot_settling(rows) -> None:
+    plt = plt_module()
+    operators = present_operators(rows)
+    fig, axes = operator_panels(plt, operators)
+    for op, ax in axes.items():
+        mine = [r for r in rows if r["collision"] == op]
+        scatter_classes(ax, [r["tau"] - 0.5 for r in mine], [r["galilei"] for r in mine], [r["cls"] for r in mine])
+        for r in mine:
+            label = f"Re {r['particle_reynolds']:.0f}" + ("" if r["terminal"] or r["cls"] != "stable" else " (not terminal)")
+            if r["cls"] == "stable":
+                ax.annotate(label, (r["tau"] - 0.5, r["galilei"]), fontsize=6, xytext=(5, 4), textcoords="offset points")
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlim(5e-3, 0.5)
+        ax.set_ylim(5, 150)
+        ax.set_title(op.upper())
+        ax.set_xlabel("tau - 1/2")
+    save_panels(fig, axes, "Galilei number Ga = sqrt((rho_s/rho_f - 1) g D^3) / nu",
+                f"D = {SETTLING_D:g} disc settling in a closed channel 10 D wide (rho_s/rho_f = {SETTLING_RATIO:g}); "
+                "labels: particle Reynolds number at the end", "settling")
 
 
 # ------------------------------------------------------------------------------ 2. DEM
@@ -665,8 +875,12 @@ def section_resolution(args) -> None:
              legend_beside=False)
 
 
-SECTIONS = {"cavity": section_cavity, "porous": section_porous, "dem": section_dem, "density": section_density,
-            "speed": section_speed, "gap": section_gap, "resolution": section_resolution}
+SECTIONS = {"cavity": section_cavity, "porous": section_porous, "settling": section_settling, "dem": section_dem,
+            "density": section_density, "speed": section_speed, "gap": section_gap, "resolution": section_resolution}
+
+
+def float_list(text: str) -> list[float]:
+    return [float(v) for v in text.split(",") if v.strip()]
 
 
 def main() -> None:
@@ -674,12 +888,29 @@ def main() -> None:
     parser.add_argument("--only", default=",".join(SECTIONS), help="comma-separated sections: " + ",".join(SECTIONS))
     parser.add_argument("--fp", type=int, default=64)
     parser.add_argument("--threads", type=int, default=1)
-    parser.add_argument("--replot", action="store_true", help="redraw the cavity, porous and density charts from benchmarks/out")
+    parser.add_argument("--operators", default=",".join(OPERATORS),
+                        help="collision operators of the cavity, porous and settling maps (default all)")
+    parser.add_argument("--taus", type=float_list, default=None,
+                        help="a subset: these tau instead of the map's grid (and no edge refinement)")
+    parser.add_argument("--drives", type=float_list, default=None,
+                        help="a subset: these lid speeds / pressure drops / Galilei numbers instead of the grid")
+    parser.add_argument("--merge", action="store_true",
+                        help="merge the new points into benchmarks/out/stability_<map>.json (same points replaced)")
+    parser.add_argument("--porous-steps", type=int, default=1500, help="length of each porous run (default 1500)")
+    parser.add_argument("--settling-steps", type=int, default=60000,
+                        help="most steps of a settling run (it stops earlier at terminal speed or near the bottom)")
+    parser.add_argument("--replot", action="store_true",
+                        help="redraw the cavity, porous, settling and density charts from benchmarks/out")
     args = parser.parse_args()
+    args.operators = args.operators.split(",")
+    bad = [op for op in args.operators if op not in OPERATORS]
+    if bad:
+        parser.error(f"unknown operator(s) {bad}; use {','.join(OPERATORS)}")
     if args.replot:
         for name, fn in (("cavity", plot_cavity), ("porous", plot_porous)):
             meta = json.loads((OUT / f"stability_{name}.json").read_text())
             fn(meta["rows"], meta["steps"])
+        plot_settling(json.loads((OUT / "stability_settling.json").read_text())["rows"])
         meta = json.loads((OUT / "stability_density.json").read_text())
         plot_density(meta["rows"], meta["steps"], meta["min_density_ratio"])
         return
@@ -690,9 +921,12 @@ def main() -> None:
     if len(names) > 1:  # one process per section (see in_workers)
         import subprocess
 
+        passed = [a for a in sys.argv[1:] if not a.startswith("--only")]
+        if "--only" in passed:  # "--only X" given as two words
+            i = passed.index("--only")
+            del passed[i:i + 2]
         for name in names:
-            subprocess.run([sys.executable, __file__, "--only", name, "--fp", str(args.fp), "--threads",
-                            str(args.threads)], check=True)
+            subprocess.run([sys.executable, __file__, "--only", name] + passed, check=True)
         return
     from taichi_lbmdem import runtime
 

@@ -3,6 +3,12 @@
 Each test names its reference and tolerance. Grids are small and the runs few: every new
 FluidModel compiles its kernels (seconds each), so runs shared by several tests are module-scoped
 fixtures. "Measured" numbers are from this machine's CPU, fp64 session unless stated.
+
+Every flow runs with each collision operator (BGK, TRT, MRT with their default parameters; the
+``kind`` parameter); where an operator's error differs from BGK's the tolerance is per operator
+and names its measured value. Compilation dominates the cost (~5 s per Simulation), so the
+default suite runs TRT and MRT on one channel width each, and their resolution sweeps and cavity
+runs are slow tests (``-m slow``).
 """
 
 import json
@@ -18,6 +24,18 @@ from taichi_lbmdem.scene import Face, Scene, Wall
 from taichi_lbmdem.simulation import Simulation
 
 from .conftest import FP
+
+OPERATORS = ["bgk", "trt", "mrt"]
+
+
+def sweeps(full: tuple, cheap: tuple) -> list:
+    """Fixture params (kind, cases): BGK on the full set; TRT and MRT on the cheap subset in the
+    default suite and on the full set as slow tests."""
+    params = [pytest.param(("bgk", full), id="bgk")]
+    for kind in ("trt", "mrt"):
+        params.append(pytest.param((kind, cheap), id=kind))
+        params.append(pytest.param((kind, full), id=f"{kind}-sweep", marks=pytest.mark.slow))
+    return params
 
 ROOT = Path(__file__).resolve().parents[1]
 POISEUILLE = str(ROOT / "scenes" / "poiseuille.py")
@@ -52,10 +70,11 @@ def l2_error(ux: np.ndarray, exact: np.ndarray) -> float:
     return float(np.sqrt(((ux - exact[None, :]) ** 2).sum() / (ux.shape[0] * (exact**2).sum())))
 
 
-def run_poiseuille(h: int, u_max: float, drive: str, steps: int) -> np.ndarray:
+def run_poiseuille(h: int, u_max: float, drive: str, steps: int, kind: str = "bgk") -> np.ndarray:
     """The scene file's channel, in-process; returns u_x (nx, ny)."""
     dp = gradient_for(h, u_max) * NX
-    scene, _ = build_scene(POISEUILLE, [f"nx={NX}", f"ny={h + 1}", f"tau={TAU}", f"dp={dp!r}", f"drive={drive}"])
+    scene, _ = build_scene(POISEUILLE, [f"nx={NX}", f"ny={h + 1}", f"tau={TAU}", f"dp={dp!r}", f"drive={drive}",
+                                        f"collision={kind}"])
     sim = Simulation(scene)
     sim.advance(steps)
     u = sim.velocity()
@@ -70,10 +89,18 @@ FORCE_HEIGHTS = (4, 8, 16)
 FORCE_U_MAX = 0.01
 
 
-@pytest.fixture(scope="module")
-def force_runs():
+@pytest.fixture(scope="module", params=sweeps(FORCE_HEIGHTS, (8,)))
+def force_runs(request):
     # 20 H^2 steps = 3.3 H^2/nu: the slowest mode exp(-nu pi^2 t / H^2) has decayed to 1e-14.
-    return {h: run_poiseuille(h, FORCE_U_MAX, "force", 20 * h * h) for h in FORCE_HEIGHTS}
+    kind, heights = request.param
+    return kind, {h: run_poiseuille(h, FORCE_U_MAX, "force", 20 * h * h, kind) for h in heights}
+
+
+# MRT is not exact here: its energy moment e relaxes at s_e != 1/tau, and e^eq = 3 rho u.u - 2 rho
+# varies across the channel (u^2 terms, an O(Ma^2) effect), which the wall closure does not carry.
+# Measured fp64 L2 errors at H = 4, 8, 16 (u_max = 0.01, tau = 1): 4.4e-6, 6.7e-7, 1.5e-7 (order
+# 2.4); the profile's spread about its mean 2.2e-6, 5.8e-7, 1.4e-7 u_max.
+MRT_FORCE_ERRORS = {4: 4.4e-6, 8: 6.7e-7, 16: 1.5e-7}
 
 
 def test_poiseuille_force_drive_is_exact(force_runs):
@@ -83,24 +110,31 @@ def test_poiseuille_force_drive_is_exact(force_runs):
     # 2.5e-14 for H = 4, 8, 16; wall speed < 1e-15 u_max), 2e-5 in fp32; walls at rest likewise.
     # A wall slipping at G/2 (the closure ignoring Guo's F/2) gave L2 = 0.064, 0.015, 0.0037: it
     # "converges" at second order (G/2 / u_max = 4 nu / H^2), which is why the walls are checked too.
+    # TRT: exact as BGK for any Lambda (measured 2.5e-15 ... 2.1e-14). MRT: the errors above,
+    # tolerance 1.5x each (plus round-off), and the walls at rest to round-off.
+    kind, runs = force_runs
     tol = 1e-11 if node_fp() == 64 else 2e-5
-    errors = {h: l2_error(ux, exact_profile(h, gradient_for(h, FORCE_U_MAX))) for h, ux in force_runs.items()}
-    walls = {h: np.abs(ux[:, [0, -1]]).max() / FORCE_U_MAX for h, ux in force_runs.items()}
+    errors = {h: l2_error(ux, exact_profile(h, gradient_for(h, FORCE_U_MAX))) for h, ux in runs.items()}
+    walls = {h: np.abs(ux[:, [0, -1]]).max() / FORCE_U_MAX for h, ux in runs.items()}
     assert max(walls.values()) < tol, f"wall speed / u_max by H: {walls}"
-    assert max(errors.values()) < tol, f"L2 error by H: {errors}"
+    bound = {h: tol + (1.5 * MRT_FORCE_ERRORS[h] if kind == "mrt" else 0.0) for h in runs}
+    assert all(errors[h] < bound[h] for h in runs), f"{kind}: L2 error by H: {errors}"
 
 
 def test_poiseuille_force_drive_curvature(force_runs):
     # The viscous balance nu u'' = -G: u - u_exact must be uniform across the channel (the
     # parabola's curvature is exact; a wall slip of F/(2 rho) would show as a uniform offset).
     # Tolerance: max |(u - u_exact) - mean| < 1e-10 u_max in fp64 (measured 2e-14 with the vec9
-    # fix), 1e-5 in fp32 (measured 2.6e-7 with f32 node arithmetic).
+    # fix), 1e-5 in fp32 (measured 2.6e-7 with f32 node arithmetic); likewise TRT. MRT: 3x its L2
+    # error above (the profile error is smooth, not a wall slip).
+    kind, runs = force_runs
     tol = 1e-10 if node_fp() == 64 else 1e-5
-    for h, ux in force_runs.items():
+    for h, ux in runs.items():
         exact = exact_profile(h, gradient_for(h, FORCE_U_MAX))
         diff = ux - exact[None, :]
         spread = np.abs(diff - diff.mean()).max()
-        assert spread < tol * FORCE_U_MAX, f"H={h}: profile error not uniform ({spread / FORCE_U_MAX:.3g} u_max)"
+        bound = tol + (3.0 * MRT_FORCE_ERRORS[h] if kind == "mrt" else 0.0)
+        assert spread < bound * FORCE_U_MAX, f"{kind} H={h}: profile error not uniform ({spread / FORCE_U_MAX:.3g} u_max)"
 
 
 # Pressure drive (Kim & Pitsch 2007 periodic pressure condition): the density varies by 3 dp along
@@ -109,68 +143,92 @@ def test_poiseuille_force_drive_curvature(force_runs):
 PRESSURE_CASES = {8: 0.04, 16: 0.02, 32: 0.01}  # H: u_max
 
 
-@pytest.fixture(scope="module")
-def pressure_errors(tmp_path_factory):
+@pytest.fixture(scope="module", params=sweeps(tuple(PRESSURE_CASES), (8,)))
+def pressure_errors(request, tmp_path_factory):
     # 8 H^2 steps = 1.3 H^2/nu: the start-up transient is below 1e-5 of the profile (measured:
     # doubling the run changes the error by < 0.5 %).
+    kind, heights = request.param
     errors = {}
-    for h, u_max in PRESSURE_CASES.items():
+    for h in heights:
+        u_max = PRESSURE_CASES[h]
         steps = 8 * h * h
-        if h == 16:  # one case through the real command line; its summary.json carries l2_error
+        if h == 16 or len(heights) == 1:  # one case through the real command line (summary.json: l2_error)
             out = tmp_path_factory.mktemp("poiseuille_cli")
             dp = gradient_for(h, u_max) * NX
-            sets = [f"nx={NX}", f"ny={h + 1}", f"tau={TAU}", f"dp={dp!r}", "drive=pressure", f"output_every={steps}"]
+            sets = [f"nx={NX}", f"ny={h + 1}", f"tau={TAU}", f"dp={dp!r}", "drive=pressure", f"output_every={steps}",
+                    f"collision={kind}"]
             argv = [POISEUILLE, "--fp", str(FP), "--quiet", "--no-video", "--out", str(out), "--steps", str(steps)]
             assert cli.main(argv + [a for s in sets for a in ("--set", s)]) == 0
             summary = json.loads((out / "summary.json").read_text())
             assert summary["status"] == "ok" and summary["steps"] == steps and summary["grid"] == [NX, h + 1]
             assert summary["fp"] == FP
+            params = json.loads((out / "params.json").read_text())["params"]
+            assert params["collision"] == kind
             np.testing.assert_allclose(summary["u_max_exact"], u_max, rtol=1e-12)
             errors[h] = summary["l2_error"]
         else:
-            ux = run_poiseuille(h, u_max, "pressure", steps)
+            ux = run_poiseuille(h, u_max, "pressure", steps, kind)
             errors[h] = l2_error(ux, exact_profile(h, gradient_for(h, u_max)))
     # the same channel as H = 8 at half the pressure drop (same grid, same steps)
-    ux = run_poiseuille(8, PRESSURE_CASES[8] / 2, "pressure", 8 * 8 * 8)
+    ux = run_poiseuille(8, PRESSURE_CASES[8] / 2, "pressure", 8 * 8 * 8, kind)
     errors["8_half_dp"] = l2_error(ux, exact_profile(8, gradient_for(8, PRESSURE_CASES[8] / 2)))
-    return errors
+    return kind, errors
+
+
+# Measured relative L2 errors of the pressure drive at H = 8, 16, 32 (fp64), per operator.
+PRESSURE_MEASURED = {"bgk": [6.82e-3, 1.649e-3, 4.10e-4], "trt": [6.85e-3, 1.651e-3, 4.10e-4],
+                     "mrt": [6.77e-3, 1.622e-3, 4.02e-4]}
 
 
 def test_poiseuille_pressure_drive_second_order(pressure_errors):
     # Reference: u(y) = G/(2 nu) y (H - y) with G = dp/nx. Diffusive scaling H = 8, 16, 32.
-    # Measured: L2 = 6.82e-3, 1.649e-3, 4.10e-4 -> fitted order 2.03. Tolerance: order >= 1.8 and
-    # each error below 1.5x its measured value (so a constant offset or an O(1/H) error fails).
-    e = np.array([pressure_errors[h] for h in PRESSURE_CASES])
-    h = np.array(list(PRESSURE_CASES), dtype=np.float64)
-    order = -np.polyfit(np.log(h), np.log(e), 1)[0]
-    assert order >= 1.8, f"convergence order {order:.2f} (errors {e})"
-    assert np.all(e < 1.5 * np.array([6.8e-3, 1.65e-3, 4.1e-4])), f"errors {e}"
+    # Measured (BGK): L2 = 6.82e-3, 1.649e-3, 4.10e-4 -> fitted order 2.03; TRT and MRT within
+    # 2 % of it (PRESSURE_MEASURED): the error is the compressibility of the pressure drive. Tolerance: order >= 1.8 and each error below 1.5x its measured value (so
+    # a constant offset or an O(1/H) error fails).
+    # With one width (TRT, MRT in the default suite) only the bound is checked.
+    kind, errors = pressure_errors
+    heights = [h for h in PRESSURE_CASES if h in errors]
+    e = np.array([errors[h] for h in heights])
+    measured = np.array([PRESSURE_MEASURED[kind][list(PRESSURE_CASES).index(h)] for h in heights])
+    assert np.all(e < 1.5 * measured), f"{kind}: errors {e} at H = {heights}"
+    if len(heights) >= 3:
+        order = -np.polyfit(np.log(np.array(heights, dtype=np.float64)), np.log(e), 1)[0]
+        assert order >= 1.8, f"{kind}: convergence order {order:.2f} (errors {e})"
 
 
 def test_poiseuille_pressure_error_scales_with_dp(pressure_errors):
     # At a fixed grid the error of the pressure drive is the compressibility error, which
     # vanishes with dp (a wrong pressure jump, e.g. the (N+1)/N ghost spacing dropped, would
     # leave a dp-independent relative error instead). Measured ratio e(dp)/e(dp/2) = 3.33
-    # (H = 8). Tolerance: ratio >= 2.5 (error at least ~dp^1.3).
-    ratio = pressure_errors[8] / pressure_errors["8_half_dp"]
-    assert ratio >= 2.5, f"halving dp reduced the error only by {ratio:.2f}"
+    # (H = 8, BGK; TRT 3.34, MRT 3.33). Tolerance: ratio >= 2.5 (error at least ~dp^1.3), every operator: the ghost
+    # shift is operator-independent (collision.py).
+    kind, errors = pressure_errors
+    ratio = errors[8] / errors["8_half_dp"]
+    assert ratio >= 2.5, f"{kind}: halving dp reduced the error only by {ratio:.2f}"
 
 
 # --------------------------------------------------------------------------------------- Couette
-def test_couette_linear_profile():
+# MRT's e moment (rate s_e != 1/tau) carries the u^2 variation of e^eq = 3 rho u.u - 2 rho across
+# the channel, which the wall closure does not: measured max |u - U y/H| = 2.0e-5 U and
+# |rho - 1| = 1.7e-5 at U = 0.1 (an O(Ma^2) error; with s_e = 1/tau MRT is exact here too).
+COUETTE_EXTRA = {"bgk": 0.0, "trt": 0.0, "mrt": 4e-5}
+
+
+@pytest.mark.parametrize("kind", OPERATORS)
+def test_couette_linear_profile(kind):
     # Reference: plane Couette flow, bottom wall at rest, top wall (Inamuro moving wall) at U:
-    # u(y) = U y / H, v = 0, rho = 1. BGK with Inamuro walls is exact for it.
+    # u(y) = U y / H, v = 0, rho = 1. BGK with Inamuro walls is exact for it; so is TRT.
     # Tolerance: max |u - U y/H| / U < 1e-10 with fp64 nodes (measured 1.6e-14 after 6000 steps,
-    # with the vec9 fix), 1e-5 with f32 nodes (measured 1.4e-6; fp32 session 2.5e-6); |v| and
-    # |rho - 1| likewise.
+    # with the vec9 fix; TRT 1.2e-14), 1e-5 with f32 nodes (measured 1.4e-6; fp32 session 2.5e-6);
+    # |v| and |rho - 1| likewise. MRT: plus COUETTE_EXTRA (2x the measured values above).
     nx, ny, tau, lid = 4, 17, 1.0, 0.1
     h = ny - 1
-    scene = Scene("couette", nx, ny, tau, walls={Face.BOTTOM: Wall(), Face.TOP: Wall((lid, 0.0))})
+    scene = Scene("couette", nx, ny, tau, walls={Face.BOTTOM: Wall(), Face.TOP: Wall((lid, 0.0))}, collision=kind)
     sim = Simulation(scene)
     sim.advance(6000)  # 6000 steps = 3.9 H^2/nu: the slowest mode has decayed to 1e-16
     u = sim.velocity()
     exact = lid * np.arange(ny) / h
-    tol = 1e-10 if node_fp() == 64 else 1e-5
+    tol = (1e-10 if node_fp() == 64 else 1e-5) + COUETTE_EXTRA[kind]
     assert np.abs(u[..., 0] - exact[None, :]).max() < tol * lid
     assert np.abs(u[..., 1]).max() < tol * lid
     assert np.abs(sim.density() - 1.0).max() < tol
@@ -192,15 +250,16 @@ GHIA_V = [0.0, -0.05906, -0.07391, -0.08864, -0.10313, -0.16914, -0.22445, -0.24
 CAVITY_N, CAVITY_LID, CAVITY_RE = 65, 0.1, 100.0
 
 
-@pytest.fixture(scope="module")
-def cavity():
+@pytest.fixture(scope="module", params=["bgk", pytest.param("trt", marks=pytest.mark.slow),
+                                        pytest.param("mrt", marks=pytest.mark.slow)])
+def cavity(request):
     # 65x65 nodes, walls on the outer rows (side length L = 64), lid U = 0.1 (Ma = 0.17),
     # Re = U L / nu = 100 -> tau = 0.692. Returns the centre lines (u/U at Ghia's y, v/U at
     # Ghia's x, sampled linearly) after 12001 and 14001 steps, and the final velocity field.
     n, lid = CAVITY_N, CAVITY_LID
     tau = 0.5 + 3.0 * lid * (n - 1) / CAVITY_RE
     walls = {Face.LEFT: Wall(), Face.RIGHT: Wall(), Face.BOTTOM: Wall(), Face.TOP: Wall((lid, 0.0))}
-    sim = Simulation(Scene("cavity", n, n, tau, walls=walls))
+    sim = Simulation(Scene("cavity", n, n, tau, walls=walls, collision=request.param))
     s = np.arange(n) / (n - 1)
     c = n // 2
 
@@ -213,19 +272,21 @@ def cavity():
     sim.advance(12001)
     first = centre_lines()
     sim.advance(2000)
-    return first, centre_lines(), sim.velocity()
+    return first, centre_lines(), sim.velocity(), request.param
 
 
 def test_lid_driven_cavity_re100_matches_ghia(cavity):
     # Reference: Ghia, Ghia & Shin (1982), Re = 100, tables above.
     # Measured: max |u - u_Ghia| / U = 0.0062, max |v - v_Ghia| / U = 0.0084 (0.0063 / 0.0085
     # with the slip-clamp fix; converged to 1e-5 by 12000 steps). Tolerance 0.015 (~1.8x).
-    (u1, v1), (u2, v2), _ = cavity
+    # TRT and MRT (slow tests): measured u TRT_U, v TRT_V / MRT ...; the same tolerance.
+    (u1, v1), (u2, v2), _, kind = cavity
     change = max(np.abs(u2 - u1).max(), np.abs(v2 - v1).max())
-    assert change < 1e-4, f"not converged: centre lines changed by {change:.2e} U over 2000 steps"
+    assert change < 1e-4, f"{kind} not converged: centre lines changed by {change:.2e} U over 2000 steps"
     err_u = np.abs(u2 - np.array(GHIA_U)).max()
     err_v = np.abs(v2 - np.array(GHIA_V)).max()
-    assert err_u < 0.015 and err_v < 0.015, f"max error vs Ghia: u {err_u:.4f} U, v {err_v:.4f} U"
+    print(f"{kind}: max error vs Ghia u {err_u:.4f} U, v {err_v:.4f} U")
+    assert err_u < 0.015 and err_v < 0.015, f"{kind}: max error vs Ghia: u {err_u:.4f} U, v {err_v:.4f} U"
 
 
 def test_cavity_corners_follow_the_side_walls(cavity):
@@ -233,7 +294,7 @@ def test_cavity_corners_follow_the_side_walls(cavity):
     # Tolerance: 1e-6 U (the closure imposes zero momentum there; measured 1.6e-16 with fp64
     # nodes, 2e-8 with f32 nodes).
     u = cavity[2]
-    assert np.abs(u[[0, 0, -1, -1], [0, -1, 0, -1]]).max() < 1e-6 * CAVITY_LID
+    assert np.abs(u[[0, 0, -1, -1], [0, -1, 0, -1]]).max() < 1e-6 * CAVITY_LID, cavity[3]
 
 
 def test_cavity_lid_nodes_move_with_the_lid(cavity):
@@ -245,14 +306,16 @@ def test_cavity_lid_nodes_move_with_the_lid(cavity):
 
 
 # ---------------------------------------------------------------------------- Taylor-Green vortex
-def test_taylor_green_decay_rate():
+@pytest.mark.parametrize("kind", OPERATORS)
+def test_taylor_green_decay_rate(kind):
     # Reference: the 2D Taylor-Green vortex, an exact Navier-Stokes solution in a periodic box:
     # u = -U cos(kx) sin(ky) e^{-2 nu k^2 t}, v = U sin(kx) cos(ky) e^{-2 nu k^2 t},
     # p = p0 - rho U^2/4 (cos 2kx + cos 2ky) e^{-4 nu k^2 t}, k = 2 pi / N.
     # N = 64, tau = 0.8, U = 0.01. The amplitude (projection on the initial mode) is fitted from
     # step 100 (after the start-up transient of an equilibrium initialisation) to 1/(2 nu k^2) steps.
-    # Measured: relative rate error 2.65e-4 (fp64 and fp32). Tolerance: 1 %. The residual
-    # after projection on the mode (measured 9e-5 of the amplitude) must stay below 1e-3.
+    # Measured: relative rate error 2.65e-4 (fp64 and fp32); TRT -4.8e-5, MRT -4.8e-5. Tolerance:
+    # 1 % for every operator. The residual after projection on the mode (measured 9e-5 of the
+    # amplitude) must stay below 1e-3.
     n, tau, amp = 64, 0.8, 0.01
     nu = (tau - 0.5) / 3.0
     k = 2.0 * np.pi / n
@@ -261,7 +324,7 @@ def test_taylor_green_decay_rate():
     ux = -amp * np.cos(k * x) * np.sin(k * y)
     uy = amp * np.sin(k * x) * np.cos(k * y)
     rho = 1.0 - 3.0 * amp**2 / 4.0 * (np.cos(2 * k * x) + np.cos(2 * k * y))  # p = rho/3
-    scene = Scene("taylor_green", n, n, tau)
+    scene = Scene("taylor_green", n, n, tau, collision=kind)
     scene.set_initial(rho, np.stack([ux, uy], axis=-1))
     sim = Simulation(scene)
 
@@ -276,7 +339,8 @@ def test_taylor_green_decay_rate():
     sim.advance(t2 - t1)
     a2 = amplitude()
     measured = np.log(a1 / a2) / (t2 - t1)
-    assert abs(measured / rate - 1.0) < 0.01, f"decay rate {measured:.5g} vs 2 nu k^2 = {rate:.5g}"
+    print(f"{kind}: decay rate error {measured / rate - 1.0:+.3e}")
+    assert abs(measured / rate - 1.0) < 0.01, f"{kind}: decay rate {measured:.5g} vs 2 nu k^2 = {rate:.5g}"
     # the field stays the Taylor-Green mode (no other mode grows): residual after projection
     u = sim.velocity()
     resid = np.sqrt(((u[..., 0] - a2 * ux) ** 2 + (u[..., 1] - a2 * uy) ** 2).mean()) / (a2 * amp)
