@@ -1,7 +1,7 @@
 """Invariants: total mass and momentum.
 
-A fully periodic box has no boundary: BGK collision conserves mass and momentum exactly and
-streaming only moves populations, so both are conserved to round-off (with a body force F per
+A fully periodic box has no boundary: every collision operator (BGK, TRT, MRT) conserves mass and
+momentum exactly and streaming only moves populations, so both are conserved to round-off (with a body force F per
 node the momentum grows by exactly N F per step, Guo et al. 2002). A closed box of Inamuro walls
 is not conservative: the wet-node closure fixes each wall node's momentum but leaves its density
 free, and the corner nodes exchange mass with the outside (see the report); there the test pins
@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 import taichi as ti
 
 from taichi_lbmdem import equilibrium, runtime
@@ -37,21 +38,22 @@ def total_momentum(sim: Simulation) -> np.ndarray:
     return np.einsum("ixy,ia->a", sim.state.populations(), C.astype(np.float64))
 
 
-def periodic_box(force=(0.0, 0.0)) -> Simulation:
+def periodic_box(force=(0.0, 0.0), kind: str = "bgk") -> Simulation:
     """A 12 x 10 fully periodic box from a random smooth-ish state (rho = 1 +- 1 %, |u| ~ 0.03)."""
     nx, ny = 12, 10
     rng = np.random.default_rng(7)
-    scene = Scene("periodic_box", nx, ny, tau=0.6, body_force=force)
+    scene = Scene("periodic_box", nx, ny, tau=0.6, body_force=force, collision=kind)
     scene.set_initial(1.0 + 0.01 * rng.standard_normal((nx, ny)), 0.03 * rng.standard_normal((nx, ny, 2)))
     return Simulation(scene)
 
 
-def test_periodic_box_conserves_mass_and_momentum():
-    # Reference: exact conservation (no boundaries, no force). 2000 steps.
+@pytest.mark.parametrize("kind", ["bgk", "trt", "mrt"])
+def test_periodic_box_conserves_mass_and_momentum(kind):
+    # Reference: exact conservation (no boundaries, no force). 2000 steps, every operator.
     # Tolerance: |dM|/M and |dP|/M < 1e-13 with fp64 nodes (round-off), 1e-6 with f32 nodes.
     # Measured dM/M, dP/M: 2.4e-16, 4.5e-16 (fp64 nodes, with the vec9 fix); 2.6e-9, 9.2e-10 (f32
     # node arithmetic on fp64 storage, the fp64 session today); -2.3e-8, 8.2e-8 (fp32 session).
-    sim = periodic_box()
+    sim = periodic_box(kind=kind)
     m0, p0, ke0 = sim.mass(), total_momentum(sim), sim.kinetic_energy()
     assert np.abs(p0).max() > 1e-2, "the initial state must carry momentum for the test to mean anything"
     sim.advance(2000)
@@ -63,14 +65,16 @@ def test_periodic_box_conserves_mass_and_momentum():
     assert sim.kinetic_energy() < 0.1 * ke0
 
 
-def test_periodic_box_momentum_grows_by_the_body_force():
-    # Reference: Guo forcing adds exactly F per node and step to sum f c (test_lattice checks it
-    # per node); in a periodic box P(t) = P(0) + t N F and the mass is unchanged. 1000 steps.
+@pytest.mark.parametrize("kind", ["bgk", "trt", "mrt"])
+def test_periodic_box_momentum_grows_by_the_body_force(kind):
+    # Reference: Guo forcing adds exactly F per node and step to sum f c (test_collision checks it
+    # per node for every operator); in a periodic box P(t) = P(0) + t N F and the mass is
+    # unchanged. 1000 steps.
     # Tolerance on |gain - t N F| / |t N F|: 1e-12 with fp64 nodes; 1e-5 with f32 node arithmetic
     # on fp64 storage; 1e-4 in an fp32 session (F per step is ~1e-3 of a population's ulp budget:
     # measured 9.6e-6 at this F in fp32, 4.2e-8 with f32 nodes on fp64 storage). Mass as above.
     force = np.array([2e-5, -1e-5])
-    sim = periodic_box(tuple(force))
+    sim = periodic_box(tuple(force), kind)
     m0, p0 = sim.mass(), total_momentum(sim)
     steps, nodes = 1000, sim.nx * sim.ny
     sim.advance(steps)

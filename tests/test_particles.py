@@ -1,6 +1,12 @@
 """Coupled fluid-particle validation: surface-stress drag, rotation in shear, settling, mass.
 
 Each test names its reference and tolerance. Runs in fp64 (conftest), lattice units.
+
+The physics checks run with each collision operator (``kind``): the surface stress reads the
+operator's shear and bulk rates (coupling.SurfaceStress), the wall closure and the refill are
+operator-independent. The cheaper ones (Faxen settling, Galilean invariance) run every operator
+in the default suite; TRT and MRT variants of the longer ones (fixed-disc drag: 9000 steps with
+400 stress points; shear rotation) are slow tests.
 """
 
 import math
@@ -13,11 +19,14 @@ from taichi_lbmdem.errors import ConfigError
 from taichi_lbmdem.scene import Face, Scene, Wall
 from taichi_lbmdem.simulation import Simulation
 
+OPERATORS = ["bgk", "trt", "mrt"]
+SLOW_VARIANTS = ["bgk", pytest.param("trt", marks=pytest.mark.slow), pytest.param("mrt", marks=pytest.mark.slow)]
+
 
 def fixed_disc_drag(n: int, radius: float, dp: float, steps: int, points: int = 400, offset: float = 1.0,
-                    tau: float = 1.0) -> float:
+                    tau: float = 1.0, kind: str = "bgk") -> float:
     """Steady x-force on a fixed disc in a fully periodic box driven by a pressure drop dp."""
-    scene = Scene("drag", n, n, tau, steps=steps, pressure_drop=dp)
+    scene = Scene("drag", n, n, tau, steps=steps, pressure_drop=dp, collision=kind)
     scene.add_particles([n / 2], [n / 2], [2 * radius], [1.0], fixed=[True], fixed_forces=True,
                         stress=SurfaceStressConfig(points=points, offset=offset))
     sim = Simulation(scene)
@@ -25,12 +34,14 @@ def fixed_disc_drag(n: int, radius: float, dp: float, steps: int, points: int = 
     return float(sim.particles.f_hydro.to_numpy()[0, 0])
 
 
-def test_fixed_disc_drag_matches_momentum_balance():
+@pytest.mark.parametrize("kind", SLOW_VARIANTS)
+def test_fixed_disc_drag_matches_momentum_balance(kind):
     """In a periodic array the disc is the only resistance: at steady state its drag equals the
     pressure drop per period times the cross-section, F = dp * ny (momentum balance of the cell).
-    Measured +0.50 % at n = 40, R = 6 (N = 400, delta = 1, tau = 1; f32 and f64 alike); tolerance 1 %."""
+    Measured +0.50 % at n = 40, R = 6 (N = 400, delta = 1, tau = 1; f32 and f64 alike), TRT
+    +0.33 %, MRT +0.17 % (with s_q = 1.9, Lallemand & Luo's value, -1.5 %); tolerance 1 %."""
     n, dp = 40, 1e-3
-    assert fixed_disc_drag(n, 6.0, dp, 9000) == pytest.approx(dp * n, rel=0.01)
+    assert fixed_disc_drag(n, 6.0, dp, 9000, kind=kind) == pytest.approx(dp * n, rel=0.01)
 
 
 @pytest.mark.slow
@@ -49,14 +60,16 @@ def test_fixed_disc_drag_converges_with_points_and_resolution():
     assert error_fine <= max(error_base, 0.005)
 
 
-def test_free_disc_in_shear_rotates_at_half_the_shear_rate():
+@pytest.mark.parametrize("kind", SLOW_VARIANTS)
+def test_free_disc_in_shear_rotates_at_half_the_shear_rate(kind):
     """A neutrally buoyant disc midway between walls moving at -U and +U spins at
     Omega = -gamma/2, gamma = 2U/H (torque-free disc in simple shear at low Reynolds number;
-    confinement D/H = 1/6 lowers it by ~1 %). Measured 0.986 at Re_p = gamma R^2/nu = 0.05;
-    tolerance 3 %. The disc must not drift from the centre line (symmetry)."""
+    confinement D/H = 1/6 lowers it by ~1 %). Measured 0.9856 at Re_p = gamma R^2/nu = 0.05 (TRT
+    and MRT 0.9855); tolerance 3 %. The disc must not drift from the centre line (symmetry)."""
     radius, height, velocity = 5.0, 60, 0.01
     nx, ny = height, height + 1
-    scene = Scene("shear", nx, ny, 1.0, walls={Face.BOTTOM: Wall((-velocity, 0.0)), Face.TOP: Wall((velocity, 0.0))})
+    scene = Scene("shear", nx, ny, 1.0, walls={Face.BOTTOM: Wall((-velocity, 0.0)), Face.TOP: Wall((velocity, 0.0))},
+                  collision=kind)
     y = np.arange(ny)
     u = np.zeros((nx, ny, 2))
     u[:, :, 0] = (-velocity + 2 * velocity * y / height)[None, :]
@@ -66,6 +79,7 @@ def test_free_disc_in_shear_rotates_at_half_the_shear_rate():
     sim.advance(3000)
     gamma = 2 * velocity / height
     omega = float(sim.particles.omega.to_numpy()[0])
+    print(f"{kind}: Omega / (-gamma/2) = {omega / (-gamma / 2):.4f}")
     assert omega / (-gamma / 2) == pytest.approx(1.0, abs=0.03)
     np.testing.assert_allclose(sim.particles.pos.to_numpy()[0], [nx / 2, height / 2], atol=1e-6)
 
@@ -79,15 +93,16 @@ def faxen_drag_coefficient(radius: float, half_gap: float) -> float:
     return 4 * math.pi / (math.log(1 / k) - 0.9157 + 1.7244 * k**2 - 1.7302 * k**4 + 2.4056 * k**6 - 4.5913 * k**8)
 
 
-def test_settling_disc_terminal_velocity_faxen():
+@pytest.mark.parametrize("kind", OPERATORS)
+def test_settling_disc_terminal_velocity_faxen(kind):
     """A disc (rho_s = 2) settling midway between two vertical walls in a tall closed box reaches
     U = (rho_s - rho_f) g pi a^2 / (lambda mu) with Faxen's lambda (above). Set-up: gap H = 40,
-    a = 5 (k = 0.25), tau = 1, g = 1e-5, Re = U D / nu = 0.013. Measured: U / U_Faxen = 0.965
-    here, 0.994 at twice the resolution (a = 8, H = 64): the error is first order in 1/a, from the
-    staircase surface. Tolerance 5 % at a = 5."""
+    a = 5 (k = 0.25), tau = 1, g = 1e-5, Re = U D / nu = 0.013. Measured: U / U_Faxen = 0.970
+    here (TRT 0.965, MRT 0.973), 0.994 at twice the resolution (a = 8, H = 64, BGK): the error is
+    first order in 1/a, from the staircase surface. Tolerance 5 % at a = 5."""
     radius, gap, tau, g, rho_s = 5.0, 40, 1.0, 1e-5, 2.0
     nx, ny = gap + 1, 121
-    scene = Scene("settle", nx, ny, tau, walls={face: Wall() for face in Face})
+    scene = Scene("settle", nx, ny, tau, walls={face: Wall() for face in Face}, collision=kind)
     scene.add_particles([gap / 2], [90.0], [2 * radius], [rho_s], gravity=(0.0, -g))
     sim = Simulation(scene)
     sim.advance(6000)
@@ -97,6 +112,7 @@ def test_settling_disc_terminal_velocity_faxen():
         speeds.append(-float(sim.particles.vel.to_numpy()[0, 1]))
     nu = (tau - 0.5) / 3
     faxen = (rho_s - 1.0) * g * math.pi * radius**2 / (faxen_drag_coefficient(radius, gap / 2) * nu)
+    print(f"{kind}: U / U_Faxen = {np.mean(speeds) / faxen:.4f}")
     assert max(speeds) - min(speeds) < 0.01 * faxen  # terminal: steady to 1 %
     assert np.mean(speeds) / faxen == pytest.approx(1.0, abs=0.05)
     assert float(sim.particles.pos.to_numpy()[0, 0]) == pytest.approx(gap / 2, abs=1e-6)  # stays centred
@@ -259,16 +275,18 @@ def test_disc_added_into_a_spare_slot_moves_as_one_built_in():
     assert a["y"][1] < 43.5  # the added disc settles
 
 
-def test_lone_disc_without_partners_skips_the_contact_pass_and_advects():
+@pytest.mark.parametrize("kind", OPERATORS)
+def test_lone_disc_without_partners_skips_the_contact_pass_and_advects(kind):
     """A single mobile disc in a fully periodic box has nothing to touch: no contact pass and one
     DEM step per fluid step (model no more than the scene needs); with a wall it sub-cycles.
     Physics check: a neutrally buoyant disc in a uniform stream, moving with it, stays at the
     stream speed (Galilean invariance of the moving wall and of the refill). Measured in fp64:
     |v/U - 1| = 6e-14 after 2000 steps (D = 8 and 16). Before the refill at the wall velocity
     (coupling.Coupling.refill) the uncovered nodes fed rest populations to the fluid and the
-    disc ran 0.2-0.8 % ahead. Tolerance 1e-5 U (f32 round-off), |v_y| < 1e-5 U."""
+    disc ran 0.2-0.8 % ahead. Tolerance 1e-5 U (f32 round-off), |v_y| < 1e-5 U, for every
+    operator (the refill is the equilibrium, which every operator leaves unchanged)."""
     speed = 0.04
-    scene = Scene("lone", 40, 40, 0.8)
+    scene = Scene("lone", 40, 40, 0.8, collision=kind)
     scene.set_initial(1.0, np.broadcast_to([speed, 0.0], (40, 40, 2)))
     scene.add_particles([20.0], [20.0], [8.0], [1.0], vx=[speed])
     sim = Simulation(scene)
