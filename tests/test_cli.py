@@ -48,6 +48,8 @@ def test_poiseuille_run_directory(tmp_path, capsys):
         (["--set", "drive=wind"], ["drive", "pressure"]),
         (["--steps", "-5"], ["--steps"]),
         (["--set", "nx=2000000", "--set", "ny=2000000"], ["nx=2000000", "GiB"]),
+        (["--set", "collision=lbgk"], ["collision='lbgk'", "bgk, trt, mrt"]),
+        (["--set", "collision=trt", "--set", "tau=0.5"], ["tau=0.5", "> 0.5"]),
     ],
 )
 def test_bad_input_one_line_error(tmp_path, capsys, args, words):
