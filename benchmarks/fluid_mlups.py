@@ -14,13 +14,19 @@ initialisation, and a separate process keeps Taichi's and OpenMP's thread pools 
 start from the same decaying shear wave and are timed the same way (see :func:`time_steps`).
 Every timing records how much CPU other processes used meanwhile: the machine may be shared.
 
+``--operators bgk,trt,mrt`` times taichi_lbmdem with each collision operator (collision.py; the
+same lane-vector kernel, only the collision differs) and reports each one's ratio to BGK at the
+same size and precision; ``--no-lbmpy`` skips lbmpy (which has only the BGK reference).
+
 Usage::
 
     python benchmarks/fluid_mlups.py [--threads 2] [--sizes 128,256,...] [--fp 32,64]
                                      [--repetitions 3] [--patience 20] [--quick]
+                                     [--operators bgk,trt,mrt] [--no-lbmpy]
 
 Writes ``benchmarks/out/fluid_mlups.{csv,json,png}`` and copies the plot to
-``assets/fluid_mlups.png``.
+``assets/fluid_mlups.png``; with ``--operators`` other than bgk alone, ``fluid_mlups_operators.*``
+and ``assets/fluid_mlups_operators.png`` instead.
 """
 
 from __future__ import annotations
@@ -50,10 +56,12 @@ ASSET_PLOT = ROOT / "assets" / "fluid_mlups.png"
 DEFAULT_SIZES = (128, 256, 512, 1024, 2048, 4096)
 QUICK_SIZES = (256, 1024)
 CODES = ("taichi_lbmdem", "lbmpy")
-CSV_COLUMNS = ("code", "fp", "threads", "n", "mlups", "roofline_mlups", "fraction_of_roofline", "ratio_to_lbmpy")
+OPERATORS = ("bgk", "trt", "mrt")
+CSV_COLUMNS = ("code", "collision", "fp", "threads", "n", "mlups", "roofline_mlups", "fraction_of_roofline",
+               "ratio_to_lbmpy", "ratio_to_bgk")
 BYTES_PER_NODE = {32: 72, 64: 144}  # 9 reads + 9 writes per node update
 
-TAU = 0.8  # BGK relaxation time; nu = (tau - 1/2) / 3
+TAU = 0.8  # relaxation time of the shear stress; nu = (tau - 1/2) / 3 for every operator
 SHEAR_AMPLITUDE = 0.05  # u_x(y) = A sin(2 pi y / N), lattice units
 TARGET_SECONDS = 1.5  # wall time of one timed repetition
 QUIET_CORES = 0.25  # a repetition is "quiet" if other processes used less CPU than this meanwhile
@@ -178,8 +186,9 @@ def report(code: str, fp: int, n: int, result: dict) -> None:
 
 
 # ---------------------------------------------------------------------------- workers
-def taichi_runner(fp: int, threads: int):
-    """Initialise Taichi; return (info, measure) where measure(n, repetitions, patience_s) times one grid."""
+def taichi_runner(fp: int, threads: int, collision: str = "bgk"):
+    """Initialise Taichi; return (info, measure) where measure(n, repetitions, patience_s) times one
+    grid with the given collision operator."""
     from taichi_lbmdem import runtime
 
     runtime.init("cpu", fp, threads=threads)
@@ -191,10 +200,11 @@ def taichi_runner(fp: int, threads: int):
         "taichi_version": ".".join(str(v) for v in ti.__version__),
         "arch": runtime.arch_name(),
         "cpu_max_num_threads": ti.lang.impl.current_cfg().cpu_max_num_threads,
+        "collision": collision,
     }
 
     def measure(n: int, repetitions: int, patience_s: float) -> dict:
-        model = FluidModel(FluidConfig(nx=n, ny=n, tau=TAU))
+        model = FluidModel(FluidConfig(nx=n, ny=n, tau=TAU, collision=collision))
         state = model.make_state(1.0, shear_wave(n))
         result = time_steps(lambda: model.step(state), ti.sync, n * n, repetitions, patience_s)
         model.compute_moments(state)
@@ -205,7 +215,7 @@ def taichi_runner(fp: int, threads: int):
     return info, measure
 
 
-def lbmpy_runner(fp: int, threads: int):
+def lbmpy_runner(fp: int, threads: int, collision: str = "bgk"):
     """Import lbmpy; return (info, measure) where measure(n, repetitions, patience_s) times one grid.
 
     The kernel is lbmpy's fused pull stream-collide for D2Q9 SRT (compressible, zero-centred
@@ -275,7 +285,7 @@ def worker_main(args: argparse.Namespace) -> int:
     out = {"status": "ok", "rows": [], "errors": []}
     result_file = Path(args.result_file)
     try:
-        out["info"], measure = RUNNERS[args.worker](fp, args.threads)
+        out["info"], measure = RUNNERS[args.worker](fp, args.threads, args.collision)
     except Exception as exc:  # noqa: BLE001  (recorded; the parent carries on with the other code)
         out.update(status="failed", error=f"{type(exc).__name__}: {exc}")
         result_file.write_text(json.dumps(out))
@@ -289,12 +299,12 @@ def worker_main(args: argparse.Namespace) -> int:
         else:
             result.update(n=n, load_1min=os.getloadavg()[0])
             out["rows"].append(result)
-            report(args.worker, fp, n, result)
+            report(args.worker if args.collision == "bgk" else f"{args.worker} {args.collision}", fp, n, result)
         result_file.write_text(json.dumps(out))
     return 0
 
 
-def run_worker(code: str, fp: int, args: argparse.Namespace) -> dict:
+def run_worker(code: str, fp: int, args: argparse.Namespace, collision: str = "bgk") -> dict:
     """Run one worker subprocess (OMP_NUM_THREADS = --threads) and return its JSON result."""
     with tempfile.TemporaryDirectory() as tmp:
         result_file = Path(tmp) / "result.json"
@@ -302,7 +312,7 @@ def run_worker(code: str, fp: int, args: argparse.Namespace) -> dict:
             sys.executable, str(Path(__file__).resolve()), "--worker", code, "--fp", str(fp),
             "--threads", str(args.threads), "--sizes", ",".join(map(str, args.sizes)),
             "--repetitions", str(args.repetitions), "--patience", str(args.patience),
-            "--result-file", str(result_file),
+            "--result-file", str(result_file), "--collision", collision,
         ]  # fmt: skip
         python_path = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
         env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), PYTHONPATH=python_path)
@@ -378,17 +388,22 @@ def roofline_mlups(bandwidth_gbps: float, fp: int) -> float:
 
 
 def table_rows(results: dict, bandwidth: dict, threads: int) -> list[dict]:
-    """One row per (code, fp, n) measured: the CSV columns, then details for the JSON."""
+    """One row per (code, collision, fp, n) measured: the CSV columns, then details for the JSON.
+    results is keyed by (code, fp, collision); lbmpy's is BGK."""
     rows = []
-    for (code, fp), out in sorted(results.items(), key=lambda kv: (CODES.index(kv[0][0]), kv[0][1])):
-        lbmpy_by_n = {r["n"]: r["mlups"] for r in results.get(("lbmpy", fp), {}).get("rows", [])}
+    order = sorted(results.items(), key=lambda kv: (CODES.index(kv[0][0]), OPERATORS.index(kv[0][2]), kv[0][1]))
+    for (code, fp, collision), out in order:
+        lbmpy_by_n = {r["n"]: r["mlups"] for r in results.get(("lbmpy", fp, "bgk"), {}).get("rows", [])}
+        bgk_by_n = {r["n"]: r["mlups"] for r in results.get(("taichi_lbmdem", fp, "bgk"), {}).get("rows", [])}
         roof = roofline_mlups(bandwidth["gbps"], fp)
         for r in out["rows"]:
             ref = lbmpy_by_n.get(r["n"])
+            bgk = bgk_by_n.get(r["n"]) if code == "taichi_lbmdem" else None
             rows.append({
-                "code": code, "fp": fp, "threads": threads, "n": r["n"], "mlups": r["mlups"],
+                "code": code, "collision": collision, "fp": fp, "threads": threads, "n": r["n"], "mlups": r["mlups"],
                 "roofline_mlups": roof, "fraction_of_roofline": r["mlups"] / roof,
                 "ratio_to_lbmpy": r["mlups"] / ref if ref else None,
+                "ratio_to_bgk": r["mlups"] / bgk if bgk else None,
                 "steps": r["steps"], "seconds": r["seconds"], "foreign_cores_best": r["foreign_cores_best"],
                 "quiet_repetitions": r["quiet_repetitions"], "repetitions": r["repetitions"],
                 "shear_wave_amplitude_ratio": r["amplitude_ratio"], "dtype": r["dtype"],
@@ -397,7 +412,8 @@ def table_rows(results: dict, bandwidth: dict, threads: int) -> list[dict]:
 
 
 def write_csv(rows: list[dict], path: Path) -> None:
-    formats = {"mlups": ".1f", "roofline_mlups": ".1f", "fraction_of_roofline": ".3f", "ratio_to_lbmpy": ".3f"}
+    formats = {"mlups": ".1f", "roofline_mlups": ".1f", "fraction_of_roofline": ".3f", "ratio_to_lbmpy": ".3f",
+               "ratio_to_bgk": ".3f"}
     with path.open("w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=CSV_COLUMNS, extrasaction="ignore")
         writer.writeheader()
@@ -418,21 +434,25 @@ def plot(rows: list[dict], bandwidth: dict, meta: dict, path: Path) -> None:
     from matplotlib.ticker import FuncFormatter
 
     colours = {32: "tab:blue", 64: "tab:red"}
-    styles = {"taichi_lbmdem": {"marker": "o", "linestyle": "-"}, "lbmpy": {"marker": "s", "linestyle": "--"}}
+    styles = {("taichi_lbmdem", "bgk"): {"marker": "o", "linestyle": "-"},
+              ("taichi_lbmdem", "trt"): {"marker": "^", "linestyle": "-."},
+              ("taichi_lbmdem", "mrt"): {"marker": "D", "linestyle": ":"},
+              ("lbmpy", "bgk"): {"marker": "s", "linestyle": "--"}}
     fig, ax = plt.subplots(figsize=(8, 5.5))
     sizes = sorted({r["n"] for r in rows})
     for fp in sorted({r["fp"] for r in rows}):
-        for code in CODES:
-            pts = sorted(
-                (r["n"], r["mlups"], r["foreign_cores_best"]) for r in rows if r["code"] == code and r["fp"] == fp
-            )
+        for code, collision in styles:
+            pts = sorted((r["n"], r["mlups"], r["foreign_cores_best"]) for r in rows
+                         if r["code"] == code and r["fp"] == fp and r["collision"] == collision)
             if not pts:
                 continue
             n, mlups, _ = zip(*pts)
-            ax.plot(n, mlups, color=colours[fp], label=f"{code} f{fp}", markersize=7, **styles[code])
+            label = f"{code} f{fp}" if code == "lbmpy" else f"{code} {collision.upper()} f{fp}"
+            style = styles[(code, collision)]
+            ax.plot(n, mlups, color=colours[fp], label=label, markersize=7, **style)
             busy = [(x, y) for x, y, f in pts if f >= QUIET_CORES]
             if busy:
-                ax.plot(*zip(*busy), linestyle="none", marker=styles[code]["marker"], markersize=5, color="white")
+                ax.plot(*zip(*busy), linestyle="none", marker=style["marker"], markersize=5, color="white")
         roof = roofline_mlups(bandwidth["gbps"], fp)
         ax.axhline(roof, color=colours[fp], linestyle=":", linewidth=1.5,
                    label=f"roofline f{fp}: {roof:.0f} MLUPS ({BYTES_PER_NODE[fp]} B/node)")  # fmt: skip
@@ -447,7 +467,7 @@ def plot(rows: list[dict], bandwidth: dict, meta: dict, path: Path) -> None:
     ax.set_ylabel("throughput [MLUPS = 10⁶ node updates / s]")
     ax.grid(True, which="both", alpha=0.3)
     ax.set_title(
-        f"D2Q9 BGK step, {meta['threads']} thread(s), copy bandwidth {bandwidth['gbps']:.1f} GB/s "
+        f"D2Q9 step ({', '.join(op.upper() for op in meta['operators'])}), {meta['threads']} thread(s), copy bandwidth {bandwidth['gbps']:.1f} GB/s "
         f"(other processes {bandwidth['foreign_cores']:.2f} cores)\n"
         f"load avg {meta['load_before'][0]:.2f} before, {meta['load_after'][0]:.2f} after ({meta['timestamp'][:16]})",
         fontsize=10,
@@ -459,11 +479,14 @@ def plot(rows: list[dict], bandwidth: dict, meta: dict, path: Path) -> None:
 
 
 def print_table(rows: list[dict]) -> None:
-    print(f"\n{'code':14s} {'fp':>3s} {'n':>5s} {'MLUPS':>8s} {'roof':>6s} {'frac':>6s} {'/lbmpy':>7s} {'other':>6s}")
+    print(f"\n{'code':14s} {'op':>4s} {'fp':>3s} {'n':>5s} {'MLUPS':>8s} {'roof':>6s} {'frac':>6s} {'/lbmpy':>7s} "
+          f"{'/bgk':>6s} {'other':>6s}")
     for r in rows:
         ratio = f"{r['ratio_to_lbmpy']:7.2f}" if r["ratio_to_lbmpy"] is not None else "      -"
-        print(f"{r['code']:14s} {r['fp']:3d} {r['n']:5d} {r['mlups']:8.1f} {r['roofline_mlups']:6.0f} "
-              f"{r['fraction_of_roofline']:6.2f} {ratio} {r['foreign_cores_best']:6.2f}")  # fmt: skip
+        to_bgk = f"{r['ratio_to_bgk']:6.3f}" if r["ratio_to_bgk"] is not None else "     -"
+        print(f"{r['code']:14s} {r['collision']:>4s} {r['fp']:3d} {r['n']:5d} {r['mlups']:8.1f} "
+              f"{r['roofline_mlups']:6.0f} {r['fraction_of_roofline']:6.2f} {ratio} {to_bgk} "
+              f"{r['foreign_cores_best']:6.2f}")  # fmt: skip
     print("(other: CPU cores' worth of other processes' load during the best repetition)")
 
 
@@ -484,32 +507,38 @@ def run_all(args: argparse.Namespace) -> None:
     bandwidth = measure_bandwidth(args.threads, args.patience)
     print(f"  {bandwidth['gbps']:.1f} GB/s on {args.threads} thread(s), {bandwidth['gbps_1thread']:.1f} on 1 "
           f"(other processes {bandwidth['foreign_cores']:.2f} cores)", flush=True)  # fmt: skip
-    meta["lbmpy_install"] = ensure_lbmpy()
+    meta["operators"] = args.operators
+    meta["lbmpy_install"] = ensure_lbmpy() if args.lbmpy else {"available": False, "error": "skipped (--no-lbmpy)"}
     results = {}
     for fp in args.fp:
         for code in CODES:
             if code == "lbmpy" and not meta["lbmpy_install"]["available"]:
-                results[(code, fp)] = {"status": "unavailable", "error": meta["lbmpy_install"]["error"], "rows": []}
+                results[(code, fp, "bgk")] = {"status": "unavailable", "error": meta["lbmpy_install"]["error"],
+                                              "rows": []}
                 continue
-            print(f"{code} f{fp}:", flush=True)
-            results[(code, fp)] = run_worker(code, fp, args)
+            for collision in (args.operators if code == "taichi_lbmdem" else ["bgk"]):
+                print(f"{code} {collision} f{fp}:", flush=True)
+                results[(code, fp, collision)] = run_worker(code, fp, args, collision)
     meta["load_after"] = os.getloadavg()
     meta["wall_s"] = time.time() - started
     meta["bandwidth"] = bandwidth
     meta["roofline_mlups"] = {f"f{fp}": roofline_mlups(bandwidth["gbps"], fp) for fp in args.fp}
     rows = table_rows(results, bandwidth, args.threads)
-    meta["workers"] = {f"{code}_f{fp}": out for (code, fp), out in results.items()}
+    meta["workers"] = {f"{code}_{collision}_f{fp}": out for (code, fp, collision), out in results.items()}
     meta["rows"] = rows
 
     OUT_DIR.mkdir(parents=True, exist_ok=True)
-    write_csv(rows, OUT_DIR / "fluid_mlups.csv")
-    (OUT_DIR / "fluid_mlups.json").write_text(json.dumps(meta, indent=2))
-    plot(rows, bandwidth, meta, OUT_DIR / "fluid_mlups.png")
-    ASSET_PLOT.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(OUT_DIR / "fluid_mlups.png", ASSET_PLOT)
+    # the operator comparison gets its own files; the BGK-against-lbmpy run keeps fluid_mlups.*
+    stem = "fluid_mlups" if args.operators == ["bgk"] else "fluid_mlups_operators"
+    write_csv(rows, OUT_DIR / f"{stem}.csv")
+    (OUT_DIR / f"{stem}.json").write_text(json.dumps(meta, indent=2))
+    plot(rows, bandwidth, meta, OUT_DIR / f"{stem}.png")
+    asset = ASSET_PLOT.with_name(f"{stem}.png")
+    asset.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(OUT_DIR / f"{stem}.png", asset)
     print_table(rows)
     print(f"\nload average {meta['load_before']} before, {meta['load_after']} after; {meta['wall_s']:.0f} s in all")
-    print(f"wrote {OUT_DIR}/fluid_mlups.{{csv,json,png}} and {ASSET_PLOT}")
+    print(f"wrote {OUT_DIR}/{stem}.{{csv,json,png}} and {asset}")
 
 
 def int_list(text: str) -> list[int]:
@@ -528,11 +557,18 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         f"< {QUIET_CORES} cores) were seen; 0 disables (default {DEFAULT_PATIENCE_S:g})",
     )  # fmt: skip
     parser.add_argument("--quick", action="store_true", help="smoke check: sizes 256,1024, one repetition, no patience")
+    parser.add_argument("--operators", default="bgk",
+                        help="collision operators of taichi_lbmdem, comma-separated: bgk,trt,mrt (default bgk)")
+    parser.add_argument("--no-lbmpy", dest="lbmpy", action="store_false", help="skip the lbmpy reference")
     parser.add_argument("--worker", choices=CODES, help=argparse.SUPPRESS)
+    parser.add_argument("--collision", default="bgk", choices=OPERATORS, help=argparse.SUPPRESS)
     parser.add_argument("--result-file", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.quick:
         args.sizes, args.repetitions, args.patience = list(QUICK_SIZES), 1, 0.0
+    args.operators = [op for op in args.operators.split(",") if op]
+    if any(op not in OPERATORS for op in args.operators):
+        parser.error(f"--operators takes {','.join(OPERATORS)}, got {args.operators}")
     if any(fp not in BYTES_PER_NODE for fp in args.fp):
         parser.error(f"--fp takes 32 and/or 64, got {args.fp}")
     if args.threads < 1 or args.repetitions < 1 or args.patience < 0 or any(n < 3 for n in args.sizes):

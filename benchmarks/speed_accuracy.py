@@ -30,6 +30,11 @@ the sediment uses 7), quadrature points N, stress-circle offset delta, precision
 (the base run that the other knobs vary from): D = 6, N = 400 (SurfaceStressConfig), delta = 1,
 f32, automatic sub-steps.
 
+The collision operator is a knob of the Poiseuille, drag and settling cases (``--operators``,
+default bgk,trt,mrt): each operator other than BGK gets its own resolution curve (H, or D with
+N = 400, delta = 1, f32), so the chart compares the operators' cost per unit physical time at
+equal error.
+
 Experiments (the scenes at reduced length, knobs N and precision; reference: the most expensive
 run, f64 with N = 400): ``sediment`` bed_porosity after ``--sediment-steps``; ``porous``
 penetration_mean after ``--porous-steps`` (in fines diameters). Time unit: D^2 / nu of the discs.
@@ -68,9 +73,9 @@ SCENES = ROOT / "scenes"
 VALIDATION = ("poiseuille", "drag", "settling", "shear", "dem")
 EXPERIMENTS = ("sediment", "porous")
 BASE = {  # the default settings each knob varies from
-    "poiseuille": {"H": 32},  # scenes/poiseuille.py: ny = 33
-    "drag": {"D": 6.0, "points": 400, "offset": 1.0},
-    "settling": {"D": 6.0, "points": 400, "offset": 1.0},
+    "poiseuille": {"H": 32, "collision": "bgk"},  # scenes/poiseuille.py: ny = 33
+    "drag": {"D": 6.0, "points": 400, "offset": 1.0, "collision": "bgk"},
+    "settling": {"D": 6.0, "points": 400, "offset": 1.0, "collision": "bgk"},
     "shear": {"D": 6.0, "points": 400, "offset": 1.0},
     "dem": {"substeps": "auto"},
     "sediment": {"points": 100},  # the scenes' stress_points
@@ -161,7 +166,8 @@ def case_poiseuille(cfg: dict) -> dict:
     dp = gradient * nx
     steps = 8 * h * h  # 1.33 H^2/nu
     scene, _ = build_scene(str(SCENES / "poiseuille.py"),
-                           [f"nx={nx}", f"ny={h + 1}", f"tau={tau}", f"dp={dp!r}", "drive=pressure"])
+                           [f"nx={nx}", f"ny={h + 1}", f"tau={tau}", f"dp={dp!r}", "drive=pressure",
+                            f"collision={cfg['collision']}"])
     sim = Simulation(scene)
     compile_first(sim)
     clock = Clock()
@@ -192,7 +198,7 @@ def case_drag(cfg: dict) -> dict:
     nu = (tau - 0.5) / 3.0
     dp = 1e-3 * (40.0 / n) ** 2  # diffusive scaling: Re fixed
     steps = int(round(9000 * (n / 40.0) ** 2))  # 0.94 n^2/nu
-    scene = Scene("drag", n, n, tau, steps=steps, pressure_drop=dp)
+    scene = Scene("drag", n, n, tau, steps=steps, pressure_drop=dp, collision=cfg["collision"])
     scene.add_particles([n / 2], [n / 2], [d], [1.0], fixed=[True], fixed_forces=True, stress=_disc_stress(cfg))
     sim = Simulation(scene)
     compile_first(sim)
@@ -218,7 +224,7 @@ def case_settling(cfg: dict) -> dict:
     tau, rho_s = 1.0, 2.0
     nu = (tau - 0.5) / 3.0
     g = 1e-5 / s**3  # U ~ g a^2 / nu ~ 1 / a: Re = U D / nu fixed (0.013)
-    scene = Scene("settle", nx, ny, tau, walls={face: Wall() for face in Face})
+    scene = Scene("settle", nx, ny, tau, walls={face: Wall() for face in Face}, collision=cfg["collision"])
     scene.add_particles([gap / 2], [0.75 * (ny - 1)], [d], [rho_s], gravity=(0.0, -g), stress=_disc_stress(cfg))
     sim = Simulation(scene)
     compile_first(sim)
@@ -432,17 +438,24 @@ def plan(quick: bool, args) -> list[tuple[str, int, list[dict]]]:
             [4, 8, 16, 32, 64, 128]
         substeps = [1, 2, 3, 10, 20, 40]
     cases = args.cases.split(",")
+    others = [op for op in args.operators.split(",") if op and op != "bgk"]
     if "poiseuille" in cases:
         for fp in (32, 64):
             jobs.append(("poiseuille", fp, [{"knob": "resolution", "value": h} for h in hs]))
+        for op in others:  # the operator's resolution curve, f32
+            jobs.append(("poiseuille", 32, [{"knob": "resolution", "value": h, "collision": op} for h in hs]))
     for case in ("drag", "settling", "shear"):
         if case not in cases:
             continue
-        runs = [{"knob": "default"}]
-        runs += [{"knob": "resolution", "value": d} for d in res_d if d != BASE[case]["D"]
-                 and not (case == "settling" and d > 18)]  # settling at D = 24: ~1 min alone
-        runs += [{"knob": "points", "value": n} for n in points]
-        runs += [{"knob": "offset", "value": o} for o in offsets]
+        runs = [{"knob": "default"}] if "bgk" in args.operators.split(",") or case == "shear" else []
+        if runs:
+            runs += [{"knob": "resolution", "value": d} for d in res_d if d != BASE[case]["D"]
+                     and not (case == "settling" and d > 18)]  # settling at D = 24: ~1 min alone
+            runs += [{"knob": "points", "value": n} for n in points]
+            runs += [{"knob": "offset", "value": o} for o in offsets]
+        if case != "shear":
+            runs += [{"knob": "resolution", "value": d, "collision": op} for op in others for d in res_d
+                     if not (case == "settling" and d > 18)]
         jobs.append((case, 32, runs))
         if not quick:
             jobs.append((case, 64, [{"knob": "fp", "value": 64}]))
@@ -581,16 +594,20 @@ def pareto(points: list[tuple[float, float]]) -> list[int]:
 
 
 def curve_key(r: dict) -> str:
+    op = r.get("config", {}).get("collision", "bgk")
+    if r["knob"] == "resolution" and op != "bgk":
+        return f"resolution {op.upper()}"
     if r["knob"] == "resolution" and r["case"] == "poiseuille":
         return f"resolution H (f{r['fp']})"
     return r["knob"]
 
 
-KNOB_LABEL = {"resolution": "resolution D", "points": "quadrature points N", "offset": "offset delta",
-              "fp": "precision f32 -> f64", "substeps": "DEM sub-steps", "resolution H (f32)": "resolution H (f32)",
-              "resolution H (f64)": "resolution H (f64)"}
+KNOB_LABEL = {"resolution": "resolution D (BGK)", "points": "quadrature points N", "offset": "offset delta",
+              "fp": "precision f32 -> f64", "substeps": "DEM sub-steps", "resolution H (f32)": "resolution H (f32, BGK)",
+              "resolution H (f64)": "resolution H (f64, BGK)", "resolution TRT": "resolution, TRT (f32)",
+              "resolution MRT": "resolution, MRT (f32)"}
 MARKERS = {"resolution": "o", "points": "s", "offset": "^", "fp": "D", "substeps": "v",
-           "resolution H (f32)": "o", "resolution H (f64)": "s"}
+           "resolution H (f32)": "o", "resolution H (f64)": "s", "resolution TRT": "<", "resolution MRT": ">"}
 
 
 def value_label(r: dict) -> str:
@@ -611,7 +628,8 @@ def panel(ax, case: str, rows: list[dict]) -> list[dict]:
         ax.set_title(f"{case}: no runs")
         return []
     base = [r for r in good if r["knob"] == "default" or (case == "poiseuille" and r["fp"] == 32
-                                                          and r["value"] == BASE["poiseuille"]["H"])]
+                                                          and r["value"] == BASE["poiseuille"]["H"]
+                                                          and r["config"].get("collision", "bgk") == "bgk")]
     keys = []
     for r in good:
         k = curve_key(r)
@@ -619,7 +637,7 @@ def panel(ax, case: str, rows: list[dict]) -> list[dict]:
             keys.append(k)
     for k in keys:
         members = [r for r in good if curve_key(r) == k and not is_ref(r)]
-        if k != "resolution H (f32)" and k != "resolution H (f64)":
+        if k not in ("resolution H (f32)", "resolution H (f64)", "resolution TRT", "resolution MRT"):
             members += base
         members.sort(key=lambda r: r["wall_per_physical_time"])
         xs = [r["wall_per_physical_time"] for r in members]
@@ -673,12 +691,14 @@ def panel(ax, case: str, rows: list[dict]) -> list[dict]:
 def describe(r: dict) -> str:
     c = r.get("config", {})
     if r["case"] == "poiseuille":
-        return f"H={c.get('H')} f{r['fp']}"
+        op = "" if c.get("collision", "bgk") == "bgk" else f" {c['collision'].upper()}"
+        return f"H={c.get('H')} f{r['fp']}{op}"
     if r["case"] == "dem":
         return f"substeps={r['value']} f{r['fp']}"
     if r["case"] in EXPERIMENTS:
         return f"N={c.get('points')} f{r['fp']}"
-    return f"D={c.get('D'):g} N={c.get('points')} delta={c.get('offset'):g} f{r['fp']}"
+    op = "" if c.get("collision", "bgk") == "bgk" else f" {c['collision'].upper()}"
+    return f"D={c.get('D'):g} N={c.get('points')} delta={c.get('offset'):g} f{r['fp']}{op}"
 
 
 def main() -> int:
@@ -686,6 +706,8 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="smoke run: fewer values, shorter experiments")
     parser.add_argument("--threads", type=int, default=1, help="CPU threads per run (default 1)")
     parser.add_argument("--cases", default=",".join(VALIDATION + EXPERIMENTS))
+    parser.add_argument("--operators", default="bgk,trt,mrt",
+                        help="collision operators of the poiseuille, drag and settling cases (default bgk,trt,mrt)")
     parser.add_argument("--sediment-steps", type=int, default=10000, help="sediment run length (quick: / 10)")
     parser.add_argument("--porous-steps", type=int, default=10000, help="porous run length (quick: / 10)")
     parser.add_argument("--replot", metavar="JSON", help="redo the analysis, CSV and plots from a speed_accuracy.json")
@@ -729,7 +751,7 @@ def main() -> int:
         ERROR_DEFINITION["shear"] = ("|Omega / Omega_ref - 1|, Omega_ref = the finest f32 run "
                                      "(sweep not monotone: no Richardson order)")
     OUT.mkdir(parents=True, exist_ok=True)
-    fields = ["case", "knob", "value", "fp", "error", "wall_seconds", "physical_time", "wall_per_physical_time",
+    fields = ["case", "knob", "value", "collision", "fp", "error", "wall_seconds", "physical_time", "wall_per_physical_time",
               "steps", "nodes", "measured", "reference", "seconds_per_step_best", "seconds_per_step_median",
               "loop_seconds", "default"]
     fronts = {}
@@ -762,12 +784,13 @@ def main() -> int:
 
     for r in rows:
         r["default"] = r.get("knob") == "default" or (r["case"] == "poiseuille" and r.get("fp") == 32
-                                                     and r.get("value") == BASE["poiseuille"]["H"])
+                                                     and r.get("value") == BASE["poiseuille"]["H"]
+                                                     and r.get("config", {}).get("collision", "bgk") == "bgk")
     with open(OUT / "speed_accuracy.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
         for r in rows:
-            writer.writerow({k: r.get(k) for k in fields})
+            writer.writerow({k: r.get(k, r.get("config", {}).get(k)) for k in fields})
     front_table = {case: [{"run": describe(r), "error": r["error"], "wall_per_physical_time": r["wall_per_physical_time"]}
                           for r in front] for case, front in fronts.items()}
     meta = {"time": time.strftime("%Y-%m-%d %H:%M:%S"), "quick": args.quick, "threads": args.threads,

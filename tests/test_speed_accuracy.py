@@ -27,16 +27,20 @@ def _module():
 
 def test_worker_poiseuille_error_matches_the_fluid_tests():
     """Reference: the pressure-driven channel at H = 8, diffusive scaling (u_max = 0.04, tau = 1,
-    8 H^2 steps), relative L2 = 6.82e-3 against the exact parabola in fp64
-    (tests/test_fluid_flows.py: test_poiseuille_pressure_drive_second_order). Tolerance 2 %
-    (measured 6.8216e-3 by the worker). The timing fields must be consistent."""
+    8 H^2 steps), relative L2 = 6.82e-3 against the exact parabola in fp64, and 6.77e-3 with the
+    MRT operator (tests/test_fluid_flows.py: PRESSURE_MEASURED). Tolerance 2 % (measured
+    6.8216e-3 by the worker). The timing fields must be consistent; the operator knob must reach
+    the scene (MRT's error differs from BGK's by 0.7 %, more than their round-off)."""
+    runs = [{"knob": "resolution", "value": 8}, {"knob": "resolution", "value": 8, "collision": "mrt"}]
     proc = subprocess.run([sys.executable, str(SCRIPT), "--worker", "--case", "poiseuille", "--fp", "64",
-                           "--threads", "1", "--knob", "resolution", "--value", "8"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120)
+                           "--threads", "1", "--runs", json.dumps(runs)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stderr[-2000:]
     rows = [json.loads(line[7:]) for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
-    assert len(rows) == 1
-    r = rows[0]
+    assert len(rows) == 2
+    r, mrt = rows
+    assert r["config"]["collision"] == "bgk" and mrt["config"]["collision"] == "mrt"
+    assert mrt["error"] == pytest.approx(6.77e-3, rel=0.02) and mrt["error"] != pytest.approx(r["error"], rel=1e-3)
     assert r["case"] == "poiseuille" and r["config"]["H"] == 8 and r["fp"] == 64
     assert r["error"] == pytest.approx(6.82e-3, rel=0.02)
     assert r["steps"] == 512 and r["nodes"] == 4 * 9
