@@ -15,8 +15,10 @@ start from the same decaying shear wave and are timed the same way (see :func:`t
 Every timing records how much CPU other processes used meanwhile: the machine may be shared.
 
 ``--operators bgk,trt,mrt`` times taichi_lbmdem with each collision operator (collision.py; the
-same lane-vector kernel, only the collision differs) and reports each one's ratio to BGK at the
-same size and precision; ``--no-lbmpy`` skips lbmpy (which has only the BGK reference).
+same lane-vector kernel, only the collision differs), in one worker per precision with the
+operators' repetitions interleaved (a shared machine's load drifts between workers), and reports
+each one's ratio to BGK at the same size and precision; ``--no-lbmpy`` skips lbmpy (which has only
+the BGK reference).
 
 Usage::
 
@@ -120,42 +122,60 @@ def time_steps(step, sync, nodes: int, repetitions: int, patience_s: float, targ
     foreign CPU load (in cores, from /proc/stat), the best MLUPS with its steps and foreign load,
     and the total number of steps taken (for the shear-wave check).
     """
-    total = 0
+    return time_interleaved({"": step}, sync, nodes, repetitions, patience_s, target_s)[""]
 
-    def run(count: int) -> tuple[float, float]:
-        nonlocal total
+
+def time_interleaved(steppers: dict, sync, nodes: int, repetitions: int, patience_s: float,
+                     target_s: float = TARGET_SECONDS) -> dict:
+    """:func:`time_steps` for several step functions at once, their repetitions interleaved (one of
+    each in turn), so that a drifting load on a shared machine hits them alike. Returns
+    {name: result}; each name gets at least ``repetitions`` and waits for as many quiet ones."""
+    total = dict.fromkeys(steppers, 0)
+
+    def run(name: str, count: int) -> tuple[float, float]:
         start = cpu_counters()
         for _ in range(count):
-            step()
+            steppers[name]()
         sync()
         end = cpu_counters()
-        total += count
+        total[name] += count
         return end[0] - start[0], foreign_cores(start, end)
 
-    run(1)
-    steps = 1
-    while (elapsed := run(steps)[0]) < 0.2 * target_s:
-        steps *= 2
-    steps = max(1, round(steps * target_s / elapsed))
-    reps = []
+    steps = {}
+    for name in steppers:
+        run(name, 1)
+        count = 1
+        while (elapsed := run(name, count)[0]) < 0.2 * target_s:
+            count *= 2
+        steps[name] = max(1, round(count * target_s / elapsed))
+    reps = {name: [] for name in steppers}
+
+    def quiet(name: str) -> int:
+        return sum(r["foreign_cores"] < QUIET_CORES for r in reps[name])
+
     deadline = time.perf_counter() + patience_s
-    while len(reps) < repetitions or (
-        sum(r["foreign_cores"] < QUIET_CORES for r in reps) < repetitions and time.perf_counter() < deadline
+    while any(len(reps[n]) < repetitions for n in steppers) or (
+        any(quiet(n) < repetitions for n in steppers) and time.perf_counter() < deadline
     ):
-        elapsed, load = run(steps)
-        reps.append({"steps": steps, "seconds": elapsed, "foreign_cores": load, "mlups": nodes * steps / elapsed / 1e6})
-        if not 0.5 * target_s <= elapsed <= 2.0 * target_s:
-            steps = max(1, round(steps * target_s / elapsed))
-    best = max(reps, key=lambda r: r["mlups"])
-    return {
-        "repetitions": reps,
-        "quiet_repetitions": sum(r["foreign_cores"] < QUIET_CORES for r in reps),
-        "mlups": best["mlups"],
-        "steps": best["steps"],
-        "seconds": best["seconds"],
-        "foreign_cores_best": best["foreign_cores"],
-        "steps_total": total,
-    }
+        for name in steppers:
+            elapsed, load = run(name, steps[name])
+            reps[name].append({"steps": steps[name], "seconds": elapsed, "foreign_cores": load,
+                               "mlups": nodes * steps[name] / elapsed / 1e6})
+            if not 0.5 * target_s <= elapsed <= 2.0 * target_s:
+                steps[name] = max(1, round(steps[name] * target_s / elapsed))
+    results = {}
+    for name in steppers:
+        best = max(reps[name], key=lambda r: r["mlups"])
+        results[name] = {
+            "repetitions": reps[name],
+            "quiet_repetitions": quiet(name),
+            "mlups": best["mlups"],
+            "steps": best["steps"],
+            "seconds": best["seconds"],
+            "foreign_cores_best": best["foreign_cores"],
+            "steps_total": total[name],
+        }
+    return results
 
 
 def source_version() -> dict:
@@ -186,9 +206,9 @@ def report(code: str, fp: int, n: int, result: dict) -> None:
 
 
 # ---------------------------------------------------------------------------- workers
-def taichi_runner(fp: int, threads: int, collision: str = "bgk"):
+def taichi_runner(fp: int, threads: int, collisions: tuple = ("bgk",)):
     """Initialise Taichi; return (info, measure) where measure(n, repetitions, patience_s) times one
-    grid with the given collision operator."""
+    grid with each collision operator, interleaved (:func:`time_interleaved`); {operator: result}."""
     from taichi_lbmdem import runtime
 
     runtime.init("cpu", fp, threads=threads)
@@ -200,22 +220,24 @@ def taichi_runner(fp: int, threads: int, collision: str = "bgk"):
         "taichi_version": ".".join(str(v) for v in ti.__version__),
         "arch": runtime.arch_name(),
         "cpu_max_num_threads": ti.lang.impl.current_cfg().cpu_max_num_threads,
-        "collision": collision,
+        "collisions": list(collisions),
     }
 
     def measure(n: int, repetitions: int, patience_s: float) -> dict:
-        model = FluidModel(FluidConfig(nx=n, ny=n, tau=TAU, collision=collision))
-        state = model.make_state(1.0, shear_wave(n))
-        result = time_steps(lambda: model.step(state), ti.sync, n * n, repetitions, patience_s)
-        model.compute_moments(state)
-        result.update(shear_wave_check(state.velocity.to_numpy()[:, :, 0], result["steps_total"]))
-        result["dtype"] = str(state.f.dtype)
-        return result
+        models = {op: FluidModel(FluidConfig(nx=n, ny=n, tau=TAU, collision=op)) for op in collisions}
+        states = {op: model.make_state(1.0, shear_wave(n)) for op, model in models.items()}
+        steppers = {op: (lambda m=models[op], st=states[op]: m.step(st)) for op in collisions}
+        results = time_interleaved(steppers, ti.sync, n * n, repetitions, patience_s)
+        for op, result in results.items():
+            models[op].compute_moments(states[op])
+            result.update(shear_wave_check(states[op].velocity.to_numpy()[:, :, 0], result["steps_total"]))
+            result["dtype"] = str(states[op].f.dtype)
+        return results
 
     return info, measure
 
 
-def lbmpy_runner(fp: int, threads: int, collision: str = "bgk"):
+def lbmpy_runner(fp: int, threads: int, collisions: tuple = ("bgk",)):
     """Import lbmpy; return (info, measure) where measure(n, repetitions, patience_s) times one grid.
 
     The kernel is lbmpy's fused pull stream-collide for D2Q9 SRT (compressible, zero-centred
@@ -266,7 +288,7 @@ def lbmpy_runner(fp: int, threads: int, collision: str = "bgk"):
         sim.post_run()
         result.update(shear_wave_check(sim.velocity_slice(masked=False)[:, :, 0], result["steps_total"]))
         result.update(dtype=pdf_dtype, omp_threads=omp_threads)
-        return result
+        return {"bgk": result}
 
     return info, measure
 
@@ -285,26 +307,27 @@ def worker_main(args: argparse.Namespace) -> int:
     out = {"status": "ok", "rows": [], "errors": []}
     result_file = Path(args.result_file)
     try:
-        out["info"], measure = RUNNERS[args.worker](fp, args.threads, args.collision)
+        out["info"], measure = RUNNERS[args.worker](fp, args.threads, tuple(args.collision.split(",")))
     except Exception as exc:  # noqa: BLE001  (recorded; the parent carries on with the other code)
         out.update(status="failed", error=f"{type(exc).__name__}: {exc}")
         result_file.write_text(json.dumps(out))
         return 1
     for n in args.sizes:
         try:
-            result = measure(n, args.repetitions, args.patience)
+            results = measure(n, args.repetitions, args.patience)
         except Exception as exc:  # noqa: BLE001  (recorded; the next size runs)
             out["errors"].append({"n": n, "error": f"{type(exc).__name__}: {exc}"})
             print(f"  {args.worker:14s} f{fp} n={n:5d}: failed: {out['errors'][-1]['error']}", flush=True)
         else:
-            result.update(n=n, load_1min=os.getloadavg()[0])
-            out["rows"].append(result)
-            report(args.worker if args.collision == "bgk" else f"{args.worker} {args.collision}", fp, n, result)
+            for collision, result in results.items():
+                result.update(n=n, collision=collision, load_1min=os.getloadavg()[0])
+                out["rows"].append(result)
+                report(f"{args.worker} {collision}", fp, n, result)
         result_file.write_text(json.dumps(out))
     return 0
 
 
-def run_worker(code: str, fp: int, args: argparse.Namespace, collision: str = "bgk") -> dict:
+def run_worker(code: str, fp: int, args: argparse.Namespace, collisions: list = ("bgk",)) -> dict:
     """Run one worker subprocess (OMP_NUM_THREADS = --threads) and return its JSON result."""
     with tempfile.TemporaryDirectory() as tmp:
         result_file = Path(tmp) / "result.json"
@@ -312,7 +335,7 @@ def run_worker(code: str, fp: int, args: argparse.Namespace, collision: str = "b
             sys.executable, str(Path(__file__).resolve()), "--worker", code, "--fp", str(fp),
             "--threads", str(args.threads), "--sizes", ",".join(map(str, args.sizes)),
             "--repetitions", str(args.repetitions), "--patience", str(args.patience),
-            "--result-file", str(result_file), "--collision", collision,
+            "--result-file", str(result_file), "--collision", ",".join(collisions),
         ]  # fmt: skip
         python_path = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
         env = dict(os.environ, OMP_NUM_THREADS=str(args.threads), PYTHONPATH=python_path)
@@ -516,9 +539,12 @@ def run_all(args: argparse.Namespace) -> None:
                 results[(code, fp, "bgk")] = {"status": "unavailable", "error": meta["lbmpy_install"]["error"],
                                               "rows": []}
                 continue
-            for collision in (args.operators if code == "taichi_lbmdem" else ["bgk"]):
-                print(f"{code} {collision} f{fp}:", flush=True)
-                results[(code, fp, collision)] = run_worker(code, fp, args, collision)
+            collisions = args.operators if code == "taichi_lbmdem" else ["bgk"]
+            print(f"{code} {','.join(collisions)} f{fp}:", flush=True)
+            out = run_worker(code, fp, args, collisions)
+            for collision in collisions:  # one worker times the operators interleaved
+                results[(code, fp, collision)] = {**out, "rows": [r for r in out["rows"]
+                                                                  if r.get("collision", "bgk") == collision]}
     meta["load_after"] = os.getloadavg()
     meta["wall_s"] = time.time() - started
     meta["bandwidth"] = bandwidth
@@ -561,7 +587,7 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                         help="collision operators of taichi_lbmdem, comma-separated: bgk,trt,mrt (default bgk)")
     parser.add_argument("--no-lbmpy", dest="lbmpy", action="store_false", help="skip the lbmpy reference")
     parser.add_argument("--worker", choices=CODES, help=argparse.SUPPRESS)
-    parser.add_argument("--collision", default="bgk", choices=OPERATORS, help=argparse.SUPPRESS)
+    parser.add_argument("--collision", default="bgk", help=argparse.SUPPRESS)
     parser.add_argument("--result-file", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.quick:
