@@ -69,9 +69,9 @@ class CollisionParams:
         is zeta = (1/s_e - 1/2)/3 (sigma'_trace = 2 rho zeta div u); s_e = 1/tau gives zeta = nu.
     s_eps: MRT rate of the energy-squared moment epsilon (fourth order, a ghost), in (0, 2).
     s_q: MRT rate of the energy fluxes q_x, q_y (third order, ghosts), in (0, 2), or None (the
-        default): the TRT odd rate omega-(Lambda) (the same wall location as TRT; with
-        Lambda = 3/16 the fixed-disc drag error is 0.13 % at tau = 1 against -1.5 % at
-        Lallemand & Luo's s_q = 1.9), but not below MRT_MIN_Q_RATE.
+        default): the TRT odd rate omega-(Lambda), as TRT (q sets the drag on staircase
+        surfaces: the fixed-disc drag error at tau = 1 is +0.17 % with it, -1.5 % with
+        Lallemand & Luo's rates), but not below MRT_MIN_Q_RATE.
 
     The defaults come from the stability maps (README, "Collision operators"): near tau = 1/2
     the 33^2 cavity stays stable at U = 0.1 only if e and eps relax clearly below 2 (s_e,
