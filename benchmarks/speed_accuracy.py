@@ -46,7 +46,9 @@ cost per step is the best chunk (other workers share the cores), ``wall_seconds`
 cost x steps.
 
 Writes benchmarks/out/speed_accuracy.csv and .json, assets/speed_accuracy_cases.png and
-assets/speed_accuracy_experiments.png.
+assets/speed_accuracy_experiments.png (``--name`` changes the stem, so that a run of a few cases,
+e.g. the operator comparison, does not replace the full run's files; the experiments chart is
+drawn only when an experiment ran).
 """
 
 from __future__ import annotations
@@ -706,6 +708,8 @@ def main() -> int:
     parser.add_argument("--quick", action="store_true", help="smoke run: fewer values, shorter experiments")
     parser.add_argument("--threads", type=int, default=1, help="CPU threads per run (default 1)")
     parser.add_argument("--cases", default=",".join(VALIDATION + EXPERIMENTS))
+    parser.add_argument("--name", default="speed_accuracy",
+                        help="stem of the output files in benchmarks/out and assets (default speed_accuracy)")
     parser.add_argument("--operators", default="bgk,trt,mrt",
                         help="collision operators of the poiseuille, drag and settling cases (default bgk,trt,mrt)")
     parser.add_argument("--sediment-steps", type=int, default=10000, help="sediment run length (quick: / 10)")
@@ -745,7 +749,8 @@ def main() -> int:
     else:
         for case, fp, runs in plan(args.quick, args):
             rows += run_job(case, fp, runs, args.threads)
-        fp_ratio = fp_cost_ratio(args.threads, repeats=1 if args.quick else 3)
+        if {"drag", "sediment"} <= set(args.cases.split(",")):  # the interleaved f64/f32 comparison
+            fp_ratio = fp_cost_ratio(args.threads, repeats=1 if args.quick else 3)
     refs = finish_errors(rows)
     if "shear" in refs and refs["shear"]["order"] is None:
         ERROR_DEFINITION["shear"] = ("|Omega / Omega_ref - 1|, Omega_ref = the finest f32 run "
@@ -760,8 +765,11 @@ def main() -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    shown = [case for case in VALIDATION if any(r["case"] == case for r in rows)]
     fig, axes = plt.subplots(2, 3, figsize=(16, 9.5))
-    for ax, case in zip(axes.flat, VALIDATION):
+    for ax in axes.flat[len(shown):-1]:
+        ax.axis("off")
+    for ax, case in zip(axes.flat, shown):
         fronts[case] = panel(ax, case, rows)
     axes.flat[-1].axis("off")
     axes.flat[-1].text(0.0, 0.95, "\n".join(
@@ -773,20 +781,22 @@ def main() -> int:
     fig.suptitle("speed against accuracy: validation cases (cost = best chunk, compilation excluded)")
     fig.tight_layout()
     ASSETS.mkdir(exist_ok=True)
-    fig.savefig(ASSETS / "speed_accuracy_cases.png", dpi=100)
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
-    for ax, case in zip(axes, EXPERIMENTS):
-        fronts[case] = panel(ax, case, rows)
-    fig.suptitle(f"speed against accuracy: experiments ({args.sediment_steps // (QUICK_STEPS_DIVISOR if args.quick else 1)} / "
-                 f"{args.porous_steps // (QUICK_STEPS_DIVISOR if args.quick else 1)} steps; reference = f64, N = 400, dotted)")
-    fig.tight_layout()
-    fig.savefig(ASSETS / "speed_accuracy_experiments.png", dpi=100)
+    fig.savefig(ASSETS / f"{args.name}_cases.png", dpi=100)
+    if any(r["case"] in EXPERIMENTS for r in rows):
+        fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
+        for ax, case in zip(axes, EXPERIMENTS):
+            fronts[case] = panel(ax, case, rows)
+        divisor = QUICK_STEPS_DIVISOR if args.quick else 1
+        fig.suptitle(f"speed against accuracy: experiments ({args.sediment_steps // divisor} / "
+                     f"{args.porous_steps // divisor} steps; reference = f64, N = 400, dotted)")
+        fig.tight_layout()
+        fig.savefig(ASSETS / f"{args.name}_experiments.png", dpi=100)
 
     for r in rows:
         r["default"] = r.get("knob") == "default" or (r["case"] == "poiseuille" and r.get("fp") == 32
                                                      and r.get("value") == BASE["poiseuille"]["H"]
                                                      and r.get("config", {}).get("collision", "bgk") == "bgk")
-    with open(OUT / "speed_accuracy.csv", "w", newline="") as fh:
+    with open(OUT / f"{args.name}.csv", "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=fields, extrasaction="ignore")
         writer.writeheader()
         for r in rows:
@@ -799,7 +809,7 @@ def main() -> int:
             "error_definition": ERROR_DEFINITION, "references": refs, "pareto": front_table,
             "fp_cost_ratio": fp_ratio,
             "failed": [r for r in rows if "failed" in r]}
-    (OUT / "speed_accuracy.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2, default=str))
+    (OUT / f"{args.name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2, default=str))
     for case, front in front_table.items():
         print(case, "Pareto front:")
         for f in front:

@@ -43,9 +43,9 @@ def assert_files_finite(out: Path) -> list[dict]:
     return rows
 
 
-def cavity(tau: float, lid: float, steps: int, n: int = 33) -> Scene:
+def cavity(tau: float, lid: float, steps: int, n: int = 33, collision: str = "bgk") -> Scene:
     walls = {Face.LEFT: Wall(), Face.RIGHT: Wall(), Face.BOTTOM: Wall(), Face.TOP: Wall((lid, 0.0))}
-    scene = Scene("cavity", n, n, tau, steps=steps, walls=walls, output_every=100)
+    scene = Scene("cavity", n, n, tau, steps=steps, walls=walls, output_every=100, collision=collision)
     c = n // 2
     scene.add_diagnostic("centre_u", lambda sim: float(sim.velocity()[c, c, 0]))
     return scene
@@ -81,6 +81,25 @@ def test_cavity_at_tiny_viscosity_stops_with_the_named_guard(tmp_path):
     assert "raise tau" in message  # the fix
     rows = assert_files_finite(out)
     assert rows[-1]["step"] < summary["steps"] or summary["steps"] < 3000
+
+
+@pytest.mark.parametrize("collision, status", [("bgk", "diverged"), ("mrt", "ok")])
+def test_cavity_near_tau_one_half_needs_mrt(tmp_path, collision, status):
+    """tau = 0.505, U = 0.1 (grid Reynolds number 60, Re = 1920 on 33^2): the issue's goal for
+    the best operator. The sweep (benchmarks/out/stability_cavity.csv) finds BGK stopped by a
+    guard within 100 steps at every tau <= 0.538, and MRT with its default rates stable at
+    tau = 0.505 for U up to 0.1 (stable 3000 steps; 5000 in the rate scan, README "Collision
+    operators"). Expectation: BGK diverged with a named guard, MRT ok with its lid nodes at U
+    and every speed bounded by the lid's (max_speed <= U (1 + 1e-6), as for tau = 0.8)."""
+    out = tmp_path / "run"
+    summary = run(cavity(0.505, 0.1, 3000, collision=collision), str(out), quiet=True)
+    assert summary["status"] == status, summary
+    rows = assert_files_finite(out)
+    if status == "ok":
+        assert rows[-1]["max_speed"] <= 0.1 * (1 + 1e-6)
+        assert abs(rows[-1]["mass"] / rows[0]["mass"] - 1) < 0.02
+    else:
+        assert any(word in summary["message"] for word in ("NaN", "negative density", "Mach")), summary["message"]
 
 
 def test_lid_faster_than_the_mach_guard_stops_at_the_first_check(tmp_path):
@@ -292,3 +311,32 @@ def test_small_fixed_disc_drag_error_is_bounded():
     print(f"D = {d}: balance error {balance:+.4f}, resistance error {resistance:+.4f}")
     assert abs(balance) < 0.07
     assert abs(resistance) < 0.2
+
+
+@pytest.mark.slow
+def test_settling_disc_at_particle_reynolds_50_reaches_terminal_speed_with_mrt():
+    """The issue's settling goal: a disc of D = 20 (rho_s / rho_f = 2) settling from rest in a
+    closed channel 10 D wide at Galilei number 55, tau = 0.51 (nu = 0.0033). Measured in the
+    sweep (benchmarks/out/stability_settling.csv, f32): MRT and TRT stable to terminal speed,
+    Re_p = U D / nu = 52.3 (TRT 52.5) after 8.6 D of fall (25,900 steps); BGK stopped by the Mach
+    guard at step 200 (and at tau = 0.55 at step 1400). Expectation (f64 here): no guard fires
+    every 1000 steps for 26,000 steps, the speed changed by less than 1 % over the last diameter
+    of fall, and Re_p within 10 % of 52.3."""
+    from taichi_lbmdem.runner import check_state
+
+    d, ratio, tau, ga = 20.0, 2.0, 0.51, 55.0
+    nu = (tau - 0.5) / 3
+    g = ga**2 * nu**2 / ((ratio - 1.0) * d**3)
+    nx, ny = 201, 401
+    scene = Scene("settling", nx, ny, tau, walls={f: Wall() for f in Face}, collision="mrt")
+    scene.add_particles([100.0], [ny - 1 - 1.5 * d], [d], [ratio], gravity=(0.0, -g))
+    sim = Simulation(scene)
+    track = []
+    for _ in range(26):
+        sim.advance(1000)
+        check_state(sim, 0.5)
+        track.append((float(sim.particles.pos.to_numpy()[0, 1]), -float(sim.particles.vel.to_numpy()[0, 1])))
+    y, v = track[-1]
+    higher = [vv for yy, vv in track if yy >= y + d][-1]
+    assert abs(v - higher) < 0.01 * v, track
+    assert v * d / nu == pytest.approx(52.3, rel=0.1)
