@@ -490,7 +490,8 @@ def plot(rows: list[dict], bandwidth: dict, meta: dict, path: Path) -> None:
     ax.set_ylabel("throughput [MLUPS = 10⁶ node updates / s]")
     ax.grid(True, which="both", alpha=0.3)
     ax.set_title(
-        f"D2Q9 step ({', '.join(op.upper() for op in meta['operators'])}), {meta['threads']} thread(s), copy bandwidth {bandwidth['gbps']:.1f} GB/s "
+        f"D2Q9 step ({', '.join(op.upper() for op in meta['operators'])}), {meta['threads']} thread(s), "
+        f"copy bandwidth {bandwidth['gbps']:.1f} GB/s "
         f"(other processes {bandwidth['foreign_cores']:.2f} cores)\n"
         f"load avg {meta['load_before'][0]:.2f} before, {meta['load_after'][0]:.2f} after ({meta['timestamp'][:16]})",
         fontsize=10,

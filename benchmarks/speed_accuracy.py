@@ -605,8 +605,8 @@ def curve_key(r: dict) -> str:
 
 
 KNOB_LABEL = {"resolution": "resolution D (BGK)", "points": "quadrature points N", "offset": "offset delta",
-              "fp": "precision f32 -> f64", "substeps": "DEM sub-steps", "resolution H (f32)": "resolution H (f32, BGK)",
-              "resolution H (f64)": "resolution H (f64, BGK)", "resolution TRT": "resolution, TRT (f32)",
+              "fp": "precision f32 -> f64", "substeps": "DEM sub-steps",
+              "resolution H (f32)": "resolution H (f32, BGK)", "resolution H (f64)": "resolution H (f64, BGK)", "resolution TRT": "resolution, TRT (f32)",
               "resolution MRT": "resolution, MRT (f32)"}
 MARKERS = {"resolution": "o", "points": "s", "offset": "^", "fp": "D", "substeps": "v",
            "resolution H (f32)": "o", "resolution H (f64)": "s", "resolution TRT": "<", "resolution MRT": ">"}
@@ -756,7 +756,8 @@ def main() -> int:
         ERROR_DEFINITION["shear"] = ("|Omega / Omega_ref - 1|, Omega_ref = the finest f32 run "
                                      "(sweep not monotone: no Richardson order)")
     OUT.mkdir(parents=True, exist_ok=True)
-    fields = ["case", "knob", "value", "collision", "fp", "error", "wall_seconds", "physical_time", "wall_per_physical_time",
+    fields = ["case", "knob", "value", "collision", "fp", "error", "wall_seconds", "physical_time",
+              "wall_per_physical_time",
               "steps", "nodes", "measured", "reference", "seconds_per_step_best", "seconds_per_step_median",
               "loop_seconds", "default"]
     fronts = {}

@@ -491,9 +491,10 @@ def plot_settling(rows) -> None:
         mine = [r for r in rows if r["collision"] == op]
         scatter_classes(ax, [r["tau"] - 0.5 for r in mine], [r["galilei"] for r in mine], [r["cls"] for r in mine])
         for r in mine:
-            label = f"Re {r['particle_reynolds']:.0f}" + ("" if r["terminal"] or r["cls"] != "stable" else " (not terminal)")
             if r["cls"] == "stable":
-                ax.annotate(label, (r["tau"] - 0.5, r["galilei"]), fontsize=6, xytext=(5, 4), textcoords="offset points")
+                label = f"Re {r['particle_reynolds']:.0f}" + ("" if r["terminal"] else " (not terminal)")
+                ax.annotate(label, (r["tau"] - 0.5, r["galilei"]), fontsize=6, xytext=(5, 4),
+                            textcoords="offset points")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlim(5e-3, 0.5)

@@ -267,7 +267,8 @@ class MRT(BGK):
     p_xy^eq = rho u_x u_y (= M f^eq exactly, so all rates equal to 1/tau is BGK), each at its own rate:
     m* = m - S (m - m^eq) + (I - S/2) Psi, f* = M^-1 m*, with S = diag(-, s_e, s_eps, -, s_q, -, s_q,
     1/tau, 1/tau): the shear moments p_xx, p_xy at 1/tau (nu = (tau - 1/2)/3), the others from
-    CollisionParams (s_q by default tied to tau, :func:`mrt_q_rate`). Psi = M S_Guo are the moments of the Guo source (Guo & Zheng 2008):
+    CollisionParams (s_q by default tied to tau, :func:`mrt_q_rate`). Psi = M S_Guo are the moments
+    of the Guo source (Guo & Zheng 2008):
     (0, 6 u.F, -6 u.F, F_x, -F_x, F_y, -F_y, 2 (u_x F_x - u_y F_y), u_x F_y + u_y F_x); the conserved
     momentum gains F (its rate drops out: j* = j + F for any rate since j^eq = j + F/2).
 
@@ -278,7 +279,7 @@ class MRT(BGK):
 
     kind = CollisionKind.MRT
 
-    def __init__(self, tau: float, with_force: bool, params: "CollisionParams | None" = None):
+    def __init__(self, tau: float, with_force: bool, params: CollisionParams | None = None):
         super().__init__(tau, with_force)
         params = params or CollisionParams()
         params.validate()
@@ -292,7 +293,6 @@ class MRT(BGK):
     @ti.func
     def collide_lanes(self, g0, g1, g2, g3, g4, g5, g6, g7, g8, force: tm.vec2):
         """Elementwise on scalars or lane vectors, as :meth:`BGK.collide_lanes`."""
-        g = [g0, g1, g2, g3, g4, g5, g6, g7, g8]
         drho, rho, ux, uy = node_velocity(g0, g1, g2, g3, g4, g5, g6, g7, g8, force, self.with_force)
         axis, diagonal = g1 + g2 + g3 + g4, g5 + g6 + g7 + g8
         e = 2.0 * diagonal - axis - 4.0 * g0  # the rows of mrt_matrix, written out

@@ -134,7 +134,7 @@ def test_poiseuille_force_drive_curvature(force_runs):
         diff = ux - exact[None, :]
         spread = np.abs(diff - diff.mean()).max()
         bound = tol + (3.0 * MRT_FORCE_ERRORS[h] if kind == "mrt" else 0.0)
-        assert spread < bound * FORCE_U_MAX, f"{kind} H={h}: profile error not uniform ({spread / FORCE_U_MAX:.3g} u_max)"
+        assert spread < bound * FORCE_U_MAX, f"{kind} H={h}: profile not uniform ({spread / FORCE_U_MAX:.3g} u_max)"
 
 
 # Pressure drive (Kim & Pitsch 2007 periodic pressure condition): the density varies by 3 dp along
@@ -183,8 +183,9 @@ PRESSURE_MEASURED = {"bgk": [6.82e-3, 1.649e-3, 4.10e-4], "trt": [6.85e-3, 1.651
 def test_poiseuille_pressure_drive_second_order(pressure_errors):
     # Reference: u(y) = G/(2 nu) y (H - y) with G = dp/nx. Diffusive scaling H = 8, 16, 32.
     # Measured (BGK): L2 = 6.82e-3, 1.649e-3, 4.10e-4 -> fitted order 2.03; TRT and MRT within
-    # 2 % of it (PRESSURE_MEASURED): the error is the compressibility of the pressure drive. Tolerance: order >= 1.8 and each error below 1.5x its measured value (so
-    # a constant offset or an O(1/H) error fails).
+    # 2 % of it (PRESSURE_MEASURED): the error is the compressibility of the pressure drive.
+    # Tolerance: order >= 1.8 and each error below 1.5x its measured value (so a constant offset
+    # or an O(1/H) error fails).
     # With one width (TRT, MRT in the default suite) only the bound is checked.
     kind, errors = pressure_errors
     heights = [h for h in PRESSURE_CASES if h in errors]
