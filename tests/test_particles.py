@@ -294,6 +294,8 @@ def test_lone_disc_without_partners_skips_the_contact_pass_and_advects(kind):
     sim.advance(400)
     snap = sim.particles.snapshot()
     assert snap["vx"][0] == pytest.approx(speed, rel=1e-5) and abs(snap["vy"][0]) < 1e-5 * speed
+    if kind != "bgk":
+        return  # the contact bookkeeping below does not depend on the operator
     walled = Scene("walled", 40, 41, 0.8, walls={Face.BOTTOM: Wall(), Face.TOP: Wall()})
     walled.add_particles([20.0], [20.0], [8.0], [1.0])
     assert Simulation(walled).particles.contacts_possible and Simulation(walled).particles.n_substeps > 1
