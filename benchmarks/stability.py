@@ -259,7 +259,7 @@ def section_cavity(args) -> None:
         row["grid_reynolds"] = row["lid_speed"] / row["nu"]
         row["reynolds"] = row["lid_speed"] * (CAVITY_N - 1) / row["nu"]
     rows = merged("cavity", rows, ("collision", "tau", "lid_speed"), args)
-    write("cavity", rows, {"n": CAVITY_N, "steps": steps, "max_mach": MACH_LIMIT})
+    write("cavity", rows, {"n": CAVITY_N, "steps": steps, "max_mach": MACH_LIMIT, "fp": args.fp})
     plot_cavity(rows, steps)
 
 
@@ -360,7 +360,7 @@ def section_porous(args) -> None:
     for row in rows:
         row["run_steps"] = steps
     rows = merged("porous", rows, ("collision", "tau", "dp1", "run_steps"), args, {"run_steps": 1500})
-    write("porous", rows, {"steps": steps, "fines": 8, "max_mach": MACH_LIMIT})
+    write("porous", rows, {"steps": steps, "fines": 8, "max_mach": MACH_LIMIT, "fp": args.fp})
     plot_porous(rows, steps)
 
 
@@ -370,24 +370,32 @@ def plot_porous(rows, steps) -> None:
     fig, axes = operator_panels(plt, operators)
     # Mach line: in Stokes flow u_max = C dp / nu; C fitted on the stable points
     fits = [r["peak_speed"] * r["nu"] / r["dp1"] for r in rows if r["cls"] == "stable" and r["peak_speed"] > 0]
+    steps = min(r.get("run_steps", steps) for r in rows)  # the sweep's length; longer runs are labelled
     for op, ax in axes.items():
         mine = [r for r in rows if r.get("collision", "bgk") == op]
         longer = [r for r in mine if r.get("run_steps", steps) > steps]
+        longest = {}  # the edge follows each point's longest run
+        for r in mine:
+            key = (r["tau"], r["dp1"])
+            if r.get("run_steps", steps) >= longest.get(key, {}).get("run_steps", 0):
+                longest[key] = r
         scatter_classes(ax, [r["tau"] - 0.5 for r in mine], [r["dp1"] for r in mine], [r["cls"] for r in mine])
         for r in longer:
-            ax.annotate(f"{r['run_steps']} steps", (r["tau"] - 0.5, r["dp1"]), fontsize=6, xytext=(5, 5),
-                        textcoords="offset points")
+            ax.annotate(f"{r['cls']} in {r['run_steps']} steps", (r["tau"] - 0.5, r["dp1"]), fontsize=6,
+                        xytext=(5, 5), textcoords="offset points")
         if fits:
             c = float(np.median(fits))
             nus = np.geomspace(5e-4, 1.0, 50) / 3
             ax.plot(nus * 3, MACH_LIMIT * CS * nus / c, "--", color="tab:orange",
                     label=f"Mach guard if u_max = C dp/nu (C = {c:.3g} fitted on stable points)")
         ax.axhline(8e-3 * 2.5, color="tab:gray", ls=":", label="model 2: dp = 2.5 x 8e-3")
-        stable = [r for r in mine if r["cls"] == "stable"]
-        if stable:
-            x_edge = min(r["tau"] - 0.5 for r in stable)
-            ax.axvspan(x_edge, 1.5, color="tab:green", alpha=0.08, label="stable region (measured)")
-            ax.annotate(f"tau >= {x_edge + 0.5:.3g}", (x_edge, 1.1e-3), fontsize=8)
+        edge = smallest_stable(list(longest.values()), "dp1")
+        if edge:  # the smallest stable tau - 1/2 at each pressure drop
+            dps = sorted(edge)
+            ax.plot([edge[d] for d in dps], dps, color="tab:green", lw=2, alpha=0.5,
+                    label="measured edge (smallest stable tau)")
+            ax.fill_betweenx(dps, [edge[d] for d in dps], 1.5, color="tab:green", alpha=0.08,
+                             label="safe region (measured)")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_title(op.upper())
@@ -472,13 +480,13 @@ def section_settling(args) -> None:
     results = in_workers(settling_run, [(op, tau, ga, args.settling_steps) for op, tau, ga in points], args)
     rows = []
     for (op, tau, ga), res in zip(points, results):
-        rows.append({"collision": op, "tau": tau, "nu": (tau - 0.5) / 3, "galilei": ga, **res})
+        rows.append({"collision": op, "tau": tau, "nu": (tau - 0.5) / 3, "galilei": ga, "fp": args.fp, **res})
         print(f"settling {op} tau={tau} Ga={ga}: {res['cls']} at step {res['steps']}, terminal {res['terminal']}, "
               f"Re_p {res['particle_reynolds']:.3g}, travelled {res['travelled_D']:.1f} D {res['message'][:70]}",
               flush=True)
     rows = merged("settling", rows, ("collision", "tau", "galilei"), args)
     meta = {"D": SETTLING_D, "width_D": 10, "height_D": SETTLING_HEIGHT, "density_ratio": SETTLING_RATIO,
-            "max_steps": args.settling_steps, "terminal_change": TERMINAL_CHANGE}
+            "max_steps": args.settling_steps, "terminal_change": TERMINAL_CHANGE, "fp": args.fp}
     write("settling", rows, meta)
     plot_settling(rows)
 
@@ -907,13 +915,16 @@ def main() -> None:
     bad = [op for op in args.operators if op not in OPERATORS]
     if bad:
         parser.error(f"unknown operator(s) {bad}; use {','.join(OPERATORS)}")
-    if args.replot:
+    if args.replot:  # the charts whose data is in benchmarks/out
         for name, fn in (("cavity", plot_cavity), ("porous", plot_porous)):
-            meta = json.loads((OUT / f"stability_{name}.json").read_text())
-            fn(meta["rows"], meta["steps"])
-        plot_settling(json.loads((OUT / "stability_settling.json").read_text())["rows"])
-        meta = json.loads((OUT / "stability_density.json").read_text())
-        plot_density(meta["rows"], meta["steps"], meta["min_density_ratio"])
+            if (OUT / f"stability_{name}.json").exists():
+                meta = json.loads((OUT / f"stability_{name}.json").read_text())
+                fn(meta["rows"], meta["steps"])
+        if (OUT / "stability_settling.json").exists():
+            plot_settling(json.loads((OUT / "stability_settling.json").read_text())["rows"])
+        if (OUT / "stability_density.json").exists():
+            meta = json.loads((OUT / "stability_density.json").read_text())
+            plot_density(meta["rows"], meta["steps"], meta["min_density_ratio"])
         return
     names = args.only.split(",")
     unknown = [n for n in names if n not in SECTIONS]
