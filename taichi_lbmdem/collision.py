@@ -74,13 +74,13 @@ class CollisionParams:
         Lallemand & Luo's rates), but not below MRT_MIN_Q_RATE.
 
     The defaults come from the stability maps (README, "Collision operators"): near tau = 1/2
-    the 33^2 cavity stays stable at U = 0.1 only if e and eps relax clearly below 2 (s_e,
-    s_eps = 1-1.64) and q neither near 0 nor near 2 (0.1 < s_q < 0.5).
+    the 33^2 cavity and the porous scene stay stable only if e and eps relax well below 2 (1: to
+    their equilibrium in one step) and q neither near 0 nor near 2.
     """
 
     magic: float = 3.0 / 16.0
-    s_e: float = 1.4
-    s_eps: float = 1.54
+    s_e: float = 1.0
+    s_eps: float = 1.0
     s_q: float | None = None
 
     def validate(self) -> None:
@@ -167,9 +167,9 @@ class BGK:
         return out[0], out[1], out[2], out[3], out[4], out[5], out[6], out[7], out[8], drho, ux, uy
 
 
-# The slowest default rate of MRT's energy fluxes: at tau = 0.505 the 33^2 cavity at U = 0.1 is
-# stable for s_q = 0.1-0.3 (s_e = 1.4, s_eps = 1.54) and diverges for s_q <= 0.05.
-MRT_MIN_Q_RATE = 0.2
+# The slowest default rate of MRT's energy fluxes: with s_q <= 0.3 the porous scene at tau = 0.51
+# and the model-2 pressure drop diverges within 5000 steps, with 0.5 it does not.
+MRT_MIN_Q_RATE = 0.5
 
 
 def trt_odd_rate(tau: float, magic: float) -> float:

@@ -286,12 +286,14 @@ def test_guo_source_moments(kind):
 def test_mrt_default_q_rate_follows_the_magic_parameter_with_a_floor():
     """CollisionParams.s_q = None: s_q = max(omega-(Lambda), MRT_MIN_Q_RATE), the TRT odd rate
     (Lambda = 3/16: 8 (2 - s_nu)/(8 - s_nu), Ginzburg's exact mid-link wall) down to the floor
-    0.2 that the cavity needs near tau = 1/2. Exact arithmetic (1e-15)."""
+    0.5 that the porous scene needs near tau = 1/2 (the floor acts below tau = 0.625). Exact
+    arithmetic (1e-15)."""
     default = CollisionParams()
-    for tau in (0.6, 0.8, 1.0, 2.0):
+    assert mrt_q_rate(0.625, default) == pytest.approx(MRT_MIN_Q_RATE, rel=1e-12)
+    for tau in (0.63, 0.8, 1.0, 2.0):
         s_nu = 1.0 / tau
         assert mrt_q_rate(tau, default) == pytest.approx(8 * (2 - s_nu) / (8 - s_nu), rel=1e-15)
-    assert mrt_q_rate(0.505, default) == MRT_MIN_Q_RATE == 0.2
+    assert mrt_q_rate(0.505, default) == MRT_MIN_Q_RATE == 0.5
     assert mrt_q_rate(0.505, CollisionParams(s_q=1.9)) == 1.9
     assert make_collision("mrt", 0.8, False).s_q == pytest.approx(trt_odd_rate(0.8, 3 / 16))
 

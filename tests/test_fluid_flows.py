@@ -96,11 +96,9 @@ def force_runs(request):
     return kind, {h: run_poiseuille(h, FORCE_U_MAX, "force", 20 * h * h, kind) for h in heights}
 
 
-# MRT is not exact here: its energy moment e relaxes at s_e != 1/tau, and e^eq = 3 rho u.u - 2 rho
-# varies across the channel (u^2 terms, an O(Ma^2) effect), which the wall closure does not carry.
-# Measured fp64 L2 errors at H = 4, 8, 16 (u_max = 0.01, tau = 1): 4.4e-6, 6.7e-7, 1.5e-7 (order
-# 2.4); the profile's spread about its mean 2.2e-6, 5.8e-7, 1.4e-7 u_max.
-MRT_FORCE_ERRORS = {4: 4.4e-6, 8: 6.7e-7, 16: 1.5e-7}
+# At tau = 1 MRT with its default rates (s_e = s_eps = 1 = 1/tau, s_q = omega-(3/16)) relaxes every
+# even moment at 1/tau and every odd one at omega-: it is TRT, exactly, in these channel tests.
+# MRT with s_e != 1/tau: test_couette_mrt_with_its_own_bulk_rate.
 
 
 def test_poiseuille_force_drive_is_exact(force_runs):
@@ -110,31 +108,28 @@ def test_poiseuille_force_drive_is_exact(force_runs):
     # 2.5e-14 for H = 4, 8, 16; wall speed < 1e-15 u_max), 2e-5 in fp32; walls at rest likewise.
     # A wall slipping at G/2 (the closure ignoring Guo's F/2) gave L2 = 0.064, 0.015, 0.0037: it
     # "converges" at second order (G/2 / u_max = 4 nu / H^2), which is why the walls are checked too.
-    # TRT: exact as BGK for any Lambda (measured 2.5e-15 ... 2.1e-14). MRT: the errors above,
-    # tolerance 1.5x each (plus round-off), and the walls at rest to round-off.
+    # TRT: exact as BGK for any Lambda (measured 2.5e-15 ... 2.1e-14); MRT likewise (2.3e-15 ...
+    # 6.1e-15; see above). The same tolerance.
     kind, runs = force_runs
     tol = 1e-11 if node_fp() == 64 else 2e-5
     errors = {h: l2_error(ux, exact_profile(h, gradient_for(h, FORCE_U_MAX))) for h, ux in runs.items()}
     walls = {h: np.abs(ux[:, [0, -1]]).max() / FORCE_U_MAX for h, ux in runs.items()}
     assert max(walls.values()) < tol, f"wall speed / u_max by H: {walls}"
-    bound = {h: tol + (1.5 * MRT_FORCE_ERRORS[h] if kind == "mrt" else 0.0) for h in runs}
-    assert all(errors[h] < bound[h] for h in runs), f"{kind}: L2 error by H: {errors}"
+    assert max(errors.values()) < tol, f"{kind}: L2 error by H: {errors}"
 
 
 def test_poiseuille_force_drive_curvature(force_runs):
     # The viscous balance nu u'' = -G: u - u_exact must be uniform across the channel (the
     # parabola's curvature is exact; a wall slip of F/(2 rho) would show as a uniform offset).
     # Tolerance: max |(u - u_exact) - mean| < 1e-10 u_max in fp64 (measured 2e-14 with the vec9
-    # fix), 1e-5 in fp32 (measured 2.6e-7 with f32 node arithmetic); likewise TRT. MRT: 3x its L2
-    # error above (the profile error is smooth, not a wall slip).
+    # fix), 1e-5 in fp32 (measured 2.6e-7 with f32 node arithmetic); likewise TRT and MRT.
     kind, runs = force_runs
     tol = 1e-10 if node_fp() == 64 else 1e-5
     for h, ux in runs.items():
         exact = exact_profile(h, gradient_for(h, FORCE_U_MAX))
         diff = ux - exact[None, :]
         spread = np.abs(diff - diff.mean()).max()
-        bound = tol + (3.0 * MRT_FORCE_ERRORS[h] if kind == "mrt" else 0.0)
-        assert spread < bound * FORCE_U_MAX, f"{kind} H={h}: profile not uniform ({spread / FORCE_U_MAX:.3g} u_max)"
+        assert spread < tol * FORCE_U_MAX, f"{kind} H={h}: profile not uniform ({spread / FORCE_U_MAX:.3g} u_max)"
 
 
 # Pressure drive (Kim & Pitsch 2007 periodic pressure condition): the density varies by 3 dp along
@@ -177,13 +172,13 @@ def pressure_errors(request, tmp_path_factory):
 
 # Measured relative L2 errors of the pressure drive at H = 8, 16, 32 (fp64), per operator.
 PRESSURE_MEASURED = {"bgk": [6.82e-3, 1.649e-3, 4.10e-4], "trt": [6.85e-3, 1.651e-3, 4.10e-4],
-                     "mrt": [6.77e-3, 1.622e-3, 4.02e-4]}
+                     "mrt": [6.85e-3, 1.651e-3, 4.10e-4]}
 
 
 def test_poiseuille_pressure_drive_second_order(pressure_errors):
     # Reference: u(y) = G/(2 nu) y (H - y) with G = dp/nx. Diffusive scaling H = 8, 16, 32.
-    # Measured (BGK): L2 = 6.82e-3, 1.649e-3, 4.10e-4 -> fitted order 2.03; TRT and MRT within
-    # 2 % of it (PRESSURE_MEASURED): the error is the compressibility of the pressure drive.
+    # Measured (BGK): L2 = 6.82e-3, 1.649e-3, 4.10e-4 -> fitted order 2.03; TRT and MRT (the
+    # same at tau = 1) within 0.5 % of it: the error is the compressibility of the pressure drive.
     # Tolerance: order >= 1.8 and each error below 1.5x its measured value (so a constant offset
     # or an O(1/H) error fails).
     # With one width (TRT, MRT in the default suite) only the bound is checked.
@@ -201,7 +196,7 @@ def test_poiseuille_pressure_error_scales_with_dp(pressure_errors):
     # At a fixed grid the error of the pressure drive is the compressibility error, which
     # vanishes with dp (a wrong pressure jump, e.g. the (N+1)/N ghost spacing dropped, would
     # leave a dp-independent relative error instead). Measured ratio e(dp)/e(dp/2) = 3.33
-    # (H = 8, BGK; TRT 3.34, MRT 3.33). Tolerance: ratio >= 2.5 (error at least ~dp^1.3), every operator: the ghost
+    # (H = 8, BGK; TRT and MRT 3.34). Tolerance: ratio >= 2.5 (error at least ~dp^1.3), every operator: the ghost
     # shift is operator-independent (collision.py).
     kind, errors = pressure_errors
     ratio = errors[8] / errors["8_half_dp"]
@@ -209,30 +204,43 @@ def test_poiseuille_pressure_error_scales_with_dp(pressure_errors):
 
 
 # --------------------------------------------------------------------------------------- Couette
-# MRT's e moment (rate s_e != 1/tau) carries the u^2 variation of e^eq = 3 rho u.u - 2 rho across
-# the channel, which the wall closure does not: measured max |u - U y/H| = 2.0e-5 U and
-# |rho - 1| = 1.7e-5 at U = 0.1 (an O(Ma^2) error; with s_e = 1/tau MRT is exact here too).
-COUETTE_EXTRA = {"bgk": 0.0, "trt": 0.0, "mrt": 4e-5}
+def couette(kind: str, params=None) -> tuple[np.ndarray, np.ndarray]:
+    """Plane Couette flow (4 x 17 nodes, tau = 1, lid U = 0.1) after 6000 steps = 3.9 H^2/nu (the
+    slowest mode has decayed to 1e-16): (u - U y/H) / U, and rho - 1."""
+    nx, ny, tau, lid = 4, 17, 1.0, 0.1
+    scene = Scene("couette", nx, ny, tau, walls={Face.BOTTOM: Wall(), Face.TOP: Wall((lid, 0.0))}, collision=kind,
+                  collision_params=params)
+    sim = Simulation(scene)
+    sim.advance(6000)
+    u = sim.velocity()
+    exact = lid * np.arange(ny) / (ny - 1)
+    assert np.abs(u[..., 1]).max() < (1e-10 if node_fp() == 64 else 1e-5) * lid
+    return (u[..., 0] - exact[None, :]) / lid, sim.density() - 1.0
 
 
 @pytest.mark.parametrize("kind", OPERATORS)
 def test_couette_linear_profile(kind):
     # Reference: plane Couette flow, bottom wall at rest, top wall (Inamuro moving wall) at U:
-    # u(y) = U y / H, v = 0, rho = 1. BGK with Inamuro walls is exact for it; so is TRT.
+    # u(y) = U y / H, v = 0, rho = 1. BGK with Inamuro walls is exact for it; so are TRT and MRT
+    # (at tau = 1 MRT with its default rates is TRT).
     # Tolerance: max |u - U y/H| / U < 1e-10 with fp64 nodes (measured 1.6e-14 after 6000 steps,
-    # with the vec9 fix; TRT 1.2e-14), 1e-5 with f32 nodes (measured 1.4e-6; fp32 session 2.5e-6);
-    # |v| and |rho - 1| likewise. MRT: plus COUETTE_EXTRA (2x the measured values above).
-    nx, ny, tau, lid = 4, 17, 1.0, 0.1
-    h = ny - 1
-    scene = Scene("couette", nx, ny, tau, walls={Face.BOTTOM: Wall(), Face.TOP: Wall((lid, 0.0))}, collision=kind)
-    sim = Simulation(scene)
-    sim.advance(6000)  # 6000 steps = 3.9 H^2/nu: the slowest mode has decayed to 1e-16
-    u = sim.velocity()
-    exact = lid * np.arange(ny) / h
-    tol = (1e-10 if node_fp() == 64 else 1e-5) + COUETTE_EXTRA[kind]
-    assert np.abs(u[..., 0] - exact[None, :]).max() < tol * lid
-    assert np.abs(u[..., 1]).max() < tol * lid
-    assert np.abs(sim.density() - 1.0).max() < tol
+    # with the vec9 fix; TRT 1.2e-14, MRT 5.6e-16), 1e-5 with f32 nodes (measured 1.4e-6; fp32
+    # session 2.5e-6); |v| and |rho - 1| likewise.
+    error, drho = couette(kind)
+    tol = 1e-10 if node_fp() == 64 else 1e-5
+    assert np.abs(error).max() < tol and np.abs(drho).max() < tol, kind
+
+
+def test_couette_mrt_with_its_own_bulk_rate():
+    # MRT with s_e = 1.4 != 1/tau (s_eps = 1.54): its energy moment e carries the u^2 variation
+    # of e^eq = 3 rho u.u - 2 rho across the channel, which the wall closure (an equilibrium) does
+    # not, so the profile is no longer exact: an O(Ma^2) error. Measured max |u - U y/H| = 2.0e-5 U
+    # and |rho - 1| = 1.7e-5 (U = 0.1). Tolerance: both between 1e-6 and 4e-5 (the rate does act,
+    # and the error stays compressibility-sized).
+    from taichi_lbmdem.collision import CollisionParams
+
+    error, drho = couette("mrt", CollisionParams(s_e=1.4, s_eps=1.54))
+    assert 1e-6 < np.abs(error).max() < 4e-5 and 1e-6 < np.abs(drho).max() < 4e-5
 
 
 # ---------------------------------------------------------------------- lid-driven cavity (Ghia)
@@ -280,7 +288,7 @@ def test_lid_driven_cavity_re100_matches_ghia(cavity):
     # Reference: Ghia, Ghia & Shin (1982), Re = 100, tables above.
     # Measured: max |u - u_Ghia| / U = 0.0062, max |v - v_Ghia| / U = 0.0084 (0.0063 / 0.0085
     # with the slip-clamp fix; converged to 1e-5 by 12000 steps). Tolerance 0.015 (~1.8x).
-    # TRT and MRT (slow tests): measured u 0.0062 U, v 0.0091 U for both; the same tolerance.
+    # TRT and MRT (slow tests): measured u 0.0062 U, v 0.0091 U (TRT), MRT_GHIA; the same tolerance.
     (u1, v1), (u2, v2), _, kind = cavity
     change = max(np.abs(u2 - u1).max(), np.abs(v2 - v1).max())
     assert change < 1e-4, f"{kind} not converged: centre lines changed by {change:.2e} U over 2000 steps"
@@ -314,7 +322,7 @@ def test_taylor_green_decay_rate(kind):
     # p = p0 - rho U^2/4 (cos 2kx + cos 2ky) e^{-4 nu k^2 t}, k = 2 pi / N.
     # N = 64, tau = 0.8, U = 0.01. The amplitude (projection on the initial mode) is fitted from
     # step 100 (after the start-up transient of an equilibrium initialisation) to 1/(2 nu k^2) steps.
-    # Measured: relative rate error 2.65e-4 (fp64 and fp32); TRT -4.8e-5, MRT -4.8e-5. Tolerance:
+    # Measured: relative rate error 2.65e-4 (fp64 and fp32); TRT -4.83e-5, MRT -4.85e-5. Tolerance:
     # 1 % for every operator. The residual after projection on the mode (measured 9e-5 of the
     # amplitude) must stay below 1e-3.
     n, tau, amp = 64, 0.8, 0.01

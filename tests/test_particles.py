@@ -14,6 +14,7 @@ import math
 import numpy as np
 import pytest
 
+from taichi_lbmdem.collision import CollisionParams
 from taichi_lbmdem.coupling import SurfaceStressConfig
 from taichi_lbmdem.errors import ConfigError
 from taichi_lbmdem.scene import Face, Scene, Wall
@@ -24,9 +25,9 @@ SLOW_VARIANTS = ["bgk", pytest.param("trt", marks=pytest.mark.slow), pytest.para
 
 
 def fixed_disc_drag(n: int, radius: float, dp: float, steps: int, points: int = 400, offset: float = 1.0,
-                    tau: float = 1.0, kind: str = "bgk") -> float:
+                    tau: float = 1.0, kind: str = "bgk", params=None) -> float:
     """Steady x-force on a fixed disc in a fully periodic box driven by a pressure drop dp."""
-    scene = Scene("drag", n, n, tau, steps=steps, pressure_drop=dp, collision=kind)
+    scene = Scene("drag", n, n, tau, steps=steps, pressure_drop=dp, collision=kind, collision_params=params)
     scene.add_particles([n / 2], [n / 2], [2 * radius], [1.0], fixed=[True], fixed_forces=True,
                         stress=SurfaceStressConfig(points=points, offset=offset))
     sim = Simulation(scene)
@@ -34,14 +35,18 @@ def fixed_disc_drag(n: int, radius: float, dp: float, steps: int, points: int = 
     return float(sim.particles.f_hydro.to_numpy()[0, 0])
 
 
-@pytest.mark.parametrize("kind", SLOW_VARIANTS)
+@pytest.mark.parametrize("kind", SLOW_VARIANTS + [pytest.param("mrt-bulk", marks=pytest.mark.slow)])
 def test_fixed_disc_drag_matches_momentum_balance(kind):
     """In a periodic array the disc is the only resistance: at steady state its drag equals the
     pressure drop per period times the cross-section, F = dp * ny (momentum balance of the cell).
     Measured +0.50 % at n = 40, R = 6 (N = 400, delta = 1, tau = 1; f32 and f64 alike), TRT
-    +0.33 %, MRT +0.17 % (with s_q = 1.9, Lallemand & Luo's value, -1.5 %); tolerance 1 %."""
+    +0.33 %, MRT +0.33 % (at tau = 1 its defaults are TRT) and +0.13 % with s_e = 1.6 (the
+    surface stress's bulk term acts: +0.07 % without it; with Lallemand & Luo's s_q = 1.9,
+    -1.5 %); tolerance 1 %."""
     n, dp = 40, 1e-3
-    assert fixed_disc_drag(n, 6.0, dp, 9000, kind=kind) == pytest.approx(dp * n, rel=0.01)
+    params = CollisionParams(s_e=1.6, s_eps=1.54) if kind == "mrt-bulk" else None
+    kind = "mrt" if kind == "mrt-bulk" else kind
+    assert fixed_disc_drag(n, 6.0, dp, 9000, kind=kind, params=params) == pytest.approx(dp * n, rel=0.01)
 
 
 @pytest.mark.slow
@@ -98,7 +103,7 @@ def test_settling_disc_terminal_velocity_faxen(kind):
     """A disc (rho_s = 2) settling midway between two vertical walls in a tall closed box reaches
     U = (rho_s - rho_f) g pi a^2 / (lambda mu) with Faxen's lambda (above). Set-up: gap H = 40,
     a = 5 (k = 0.25), tau = 1, g = 1e-5, Re = U D / nu = 0.013. Measured: U / U_Faxen = 0.970
-    here (TRT 0.965, MRT 0.973), 0.994 at twice the resolution (a = 8, H = 64, BGK): the error is
+    here (TRT and MRT 0.965: at tau = 1 MRT's defaults are TRT), 0.994 at twice the resolution (a = 8, H = 64, BGK): the error is
     first order in 1/a, from the staircase surface. Tolerance 5 % at a = 5."""
     radius, gap, tau, g, rho_s = 5.0, 40, 1.0, 1e-5, 2.0
     nx, ny = gap + 1, 121

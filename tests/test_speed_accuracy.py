@@ -27,10 +27,10 @@ def _module():
 
 def test_worker_poiseuille_error_matches_the_fluid_tests():
     """Reference: the pressure-driven channel at H = 8, diffusive scaling (u_max = 0.04, tau = 1,
-    8 H^2 steps), relative L2 = 6.82e-3 against the exact parabola in fp64, and 6.77e-3 with the
+    8 H^2 steps), relative L2 = 6.82e-3 against the exact parabola in fp64, and 6.847e-3 with the
     MRT operator (tests/test_fluid_flows.py: PRESSURE_MEASURED). Tolerance 2 % (measured
     6.8216e-3 by the worker). The timing fields must be consistent; the operator knob must reach
-    the scene (MRT's error differs from BGK's by 0.7 %, more than their round-off)."""
+    the scene (MRT's error differs from BGK's by 0.37 %, far more than their round-off)."""
     runs = [{"knob": "resolution", "value": 8}, {"knob": "resolution", "value": 8, "collision": "mrt"}]
     proc = subprocess.run([sys.executable, str(SCRIPT), "--worker", "--case", "poiseuille", "--fp", "64",
                            "--threads", "1", "--runs", json.dumps(runs)],
@@ -40,7 +40,7 @@ def test_worker_poiseuille_error_matches_the_fluid_tests():
     assert len(rows) == 2
     r, mrt = rows
     assert r["config"]["collision"] == "bgk" and mrt["config"]["collision"] == "mrt"
-    assert mrt["error"] == pytest.approx(6.77e-3, rel=0.02) and mrt["error"] != pytest.approx(r["error"], rel=1e-3)
+    assert mrt["error"] == pytest.approx(6.847e-3, rel=0.02) and mrt["error"] != pytest.approx(r["error"], rel=1e-3)
     assert r["case"] == "poiseuille" and r["config"]["H"] == 8 and r["fp"] == 64
     assert r["error"] == pytest.approx(6.82e-3, rel=0.02)
     assert r["steps"] == 512 and r["nodes"] == 4 * 9
