@@ -379,10 +379,15 @@ def plot_porous(rows, steps) -> None:
             key = (r["tau"], r["dp1"])
             if r.get("run_steps", steps) >= longest.get(key, {}).get("run_steps", 0):
                 longest[key] = r
-        scatter_classes(ax, [r["tau"] - 0.5 for r in mine], [r["dp1"] for r in mine], [r["cls"] for r in mine])
-        for r in longer:
-            ax.annotate(f"{r['cls']} in {r['run_steps']} steps", (r["tau"] - 0.5, r["dp1"]), fontsize=6,
-                        xytext=(5, 5), textcoords="offset points")
+        sweep = [r for r in mine if r.get("run_steps", steps) == steps]
+        scatter_classes(ax, [r["tau"] - 0.5 for r in sweep], [r["dp1"] for r in sweep], [r["cls"] for r in sweep])
+        for ok in (True, False):  # the longer runs as rings around the sweep's markers
+            sel = [r for r in longer if (r["cls"] == "stable") == ok]
+            if sel:
+                n = max(r["run_steps"] for r in sel)
+                ax.scatter([r["tau"] - 0.5 for r in sel], [r["dp1"] for r in sel], s=260, facecolors="none",
+                           edgecolors="tab:green" if ok else "tab:red", linewidths=1.8, zorder=2,
+                           label=f"ring: {'stable' if ok else 'stopped by a guard'} in a {n}-step run")
         if fits:
             c = float(np.median(fits))
             nus = np.geomspace(5e-4, 1.0, 50) / 3
@@ -401,7 +406,8 @@ def plot_porous(rows, steps) -> None:
         ax.set_title(op.upper())
         ax.set_xlabel("tau - 1/2")
     save_panels(fig, axes, "pressure drop dp1 per period [lattice pressure]",
-                f"porous scene (350 x 100, 8 fines), {steps} steps: stability map per collision operator", "porous")
+                f"porous scene (350 x 100, 8 fines), {steps} steps (rings: longer runs): stability map per "
+                "collision operator", "porous")
 
 
 # ------------------------------------------------------------------------------ 1c. settling
