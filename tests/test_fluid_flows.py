@@ -288,7 +288,7 @@ def test_lid_driven_cavity_re100_matches_ghia(cavity):
     # Reference: Ghia, Ghia & Shin (1982), Re = 100, tables above.
     # Measured: max |u - u_Ghia| / U = 0.0062, max |v - v_Ghia| / U = 0.0084 (0.0063 / 0.0085
     # with the slip-clamp fix; converged to 1e-5 by 12000 steps). Tolerance 0.015 (~1.8x).
-    # TRT and MRT (slow tests): measured u 0.0062 U, v 0.0091 U (TRT), MRT_GHIA; the same tolerance.
+    # TRT and MRT (slow tests): measured u 0.0062 U, v 0.0091 U for both; the same tolerance.
     (u1, v1), (u2, v2), _, kind = cavity
     change = max(np.abs(u2 - u1).max(), np.abs(v2 - v1).max())
     assert change < 1e-4, f"{kind} not converged: centre lines changed by {change:.2e} U over 2000 steps"
