@@ -511,13 +511,14 @@ def plot_settling(rows) -> None:
                             textcoords="offset points")
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_xlim(5e-3, 0.5)
+        ax.set_xlim(3e-3, 0.5)
         ax.set_ylim(5, 150)
         ax.set_title(op.upper())
         ax.set_xlabel("tau - 1/2")
     save_panels(fig, axes, "Galilei number Ga = sqrt((rho_s/rho_f - 1) g D^3) / nu",
                 f"D = {SETTLING_D:g} disc settling in a closed channel 10 D wide (rho_s/rho_f = {SETTLING_RATIO:g}); "
-                "labels: particle Reynolds number at the end", "settling")
+                "each run ends at terminal speed or at a guard; labels: particle Reynolds number U D / nu at the end",
+                "settling")
 
 
 # ------------------------------------------------------------------------------ 2. DEM
