@@ -21,7 +21,7 @@ import taichi.math as tm
 
 from . import runtime
 from .boundary import Face, NodeType, inamuro_closure
-from .collision import CollisionKind, make_collision
+from .collision import CollisionKind, CollisionParams, collision_kind, make_collision
 from .domain import Domain
 from .equilibrium import density_deviation, momentum, second_moment, vec9
 from .errors import ConfigError
@@ -41,7 +41,8 @@ class FluidConfig:
     periodic left/right. The flow is driven left to right for dp > 0.
     body_force: a uniform force density (F_x, F_y) [lattice], applied with the Guo scheme.
     obstacle: optional boolean mask (nx, ny) of solid nodes (static walls inside the domain).
-    collision: the collision operator.
+    collision: the collision operator (BGK, TRT or MRT; tau sets the shear viscosity for all).
+    collision_params: the TRT magic parameter and the MRT rates (collision.CollisionParams).
     rho0: reference density of the initial state and of the pressure jump's mean level.
     """
 
@@ -53,6 +54,7 @@ class FluidConfig:
     body_force: tuple = (0.0, 0.0)
     obstacle: np.ndarray | None = None
     collision: CollisionKind = CollisionKind.BGK
+    collision_params: CollisionParams = dataclasses.field(default_factory=CollisionParams)
 
     def periodic(self, face: Face) -> bool:
         return face not in self.faces
@@ -76,6 +78,8 @@ class FluidConfig:
             mask = np.asarray(self.obstacle, dtype=bool)
             if mask.shape != (self.nx, self.ny):
                 raise ConfigError(f"obstacle mask has shape {mask.shape}, expected (nx, ny) = ({self.nx}, {self.ny})")
+        collision_kind(self.collision)
+        self.collision_params.validate()
         check_memory(self.nx, self.ny)
 
 
@@ -270,7 +274,7 @@ class FluidModel:
         self.blocks = -(-self.ny // self.lanes)
         self.force = self.domain.body_force
         self.with_force = self.domain.has_body_force
-        self.collision = make_collision(cfg.collision, cfg.tau, self.with_force)
+        self.collision = make_collision(cfg.collision, cfg.tau, self.with_force, cfg.collision_params)
         self.periodic_x = self.domain.periodic_x
         self.periodic_y = self.domain.periodic_y
         self.with_pressure_jump = self.domain.pressure_drop != 0.0

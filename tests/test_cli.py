@@ -58,6 +58,8 @@ def test_poiseuille_run_directory(tmp_path, capsys):
         (["--threads", "0"], ["--threads 0", "at least 1"]),
         (["--threads", "-1"], ["--threads -1", "at least 1"]),
         (["--vtk-every", "-1"], ["--vtk-every"]),
+        (["--set", "collision=lbgk"], ["collision='lbgk'", "bgk, trt, mrt"]),
+        (["--set", "collision=trt", "--set", "tau=0.5"], ["tau=0.5", "> 0.5"]),
     ],
 )
 def test_bad_input_one_line_error(tmp_path, capsys, args, words):

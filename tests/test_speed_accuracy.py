@@ -29,16 +29,21 @@ def _module():
 
 def test_worker_poiseuille_error_matches_the_fluid_tests():
     """Reference: the pressure-driven channel at H = 8, diffusive scaling (u_max = 0.04, tau = 1,
-    8 H^2 steps), relative L2 = 2.80e-3 against the exact parabola in fp64
-    (tests/test_fluid_flows.py: test_poiseuille_pressure_drive_second_order). Tolerance 2 %
-    (measured 2.8040e-3 by the worker). The timing fields must be consistent."""
+    8 H^2 steps), relative L2 = 2.80e-3 against the exact parabola in fp64, with BGK and MRT
+    (tests/test_fluid_flows.py: PRESSURE_MEASURED). Tolerance 2 % (measured 2.80403e-3 BGK,
+    2.80419e-3 MRT by the worker). The timing fields must be consistent; the operator knob must
+    reach the scene (MRT's error differs from BGK's by 5.6e-5 relative, far more than their
+    round-off of ~1e-14)."""
+    runs = [{"knob": "resolution", "value": 8}, {"knob": "resolution", "value": 8, "collision": "mrt"}]
     proc = subprocess.run([sys.executable, str(SCRIPT), "--worker", "--case", "poiseuille", "--fp", "64",
-                           "--threads", "1", "--knob", "resolution", "--value", "8"],
+                           "--threads", "1", "--runs", json.dumps(runs)],
                           cwd=ROOT, capture_output=True, text=True, timeout=300, env=worker_env(1))
     assert proc.returncode == 0, f"the worker failed (exit {proc.returncode}):\n{proc.stderr[-2000:]}"
     rows = [json.loads(line[7:]) for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
-    assert len(rows) == 1
-    r = rows[0]
+    assert len(rows) == 2
+    r, mrt = rows
+    assert r["config"]["collision"] == "bgk" and mrt["config"]["collision"] == "mrt"
+    assert mrt["error"] == pytest.approx(2.80e-3, rel=0.02) and mrt["error"] != pytest.approx(r["error"], rel=1e-6)
     assert r["case"] == "poiseuille" and r["config"]["H"] == 8 and r["fp"] == 64
     assert r["error"] == pytest.approx(2.80e-3, rel=0.02)
     assert r["steps"] == 512 and r["nodes"] == 4 * 9
