@@ -15,5 +15,10 @@ FP = int(os.environ.get("TAICHI_LBMDEM_TEST_FP", "64"))
 
 @pytest.fixture(scope="session", autouse=True)
 def taichi_runtime():
+    # under pytest-xdist (-n N) the workers share the cores instead of each taking them all
+    # (the in-process CLI tests then ask for the same count through the environment)
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+    if workers > 1 and "TAICHI_LBMDEM_THREADS" not in os.environ:
+        os.environ["TAICHI_LBMDEM_THREADS"] = str(max(1, (os.cpu_count() or 1) // workers))
     runtime.init("cpu", FP)
     yield

@@ -21,7 +21,6 @@ from taichi_lbmdem.errors import ConfigError
 from taichi_lbmdem.scene import Face, Scene, Wall
 from taichi_lbmdem.simulation import Simulation
 
-OPERATORS = ["bgk", "trt", "mrt"]
 SLOW_VARIANTS = ["bgk", pytest.param("trt", marks=pytest.mark.slow), pytest.param("mrt", marks=pytest.mark.slow)]
 
 
@@ -38,7 +37,7 @@ def fixed_disc_drag(n: int, radius: float, dp: float, steps: int, points: int = 
     return float(sim.particles.f_hydro.to_numpy()[0, 0])
 
 
-@pytest.mark.parametrize("drive", ["pressure", "force"])
+@pytest.mark.parametrize("drive", ["pressure", pytest.param("force", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("kind", SLOW_VARIANTS + [pytest.param("mrt-bulk", marks=pytest.mark.slow)])
 def test_fixed_disc_drag_matches_momentum_balance(kind, drive):
     """In a periodic array the disc is the only resistance: at steady state its drag equals the
@@ -107,7 +106,7 @@ def faxen_drag_coefficient(radius: float, half_gap: float) -> float:
     return 4 * math.pi / (math.log(1 / k) - 0.9157 + 1.7244 * k**2 - 1.7302 * k**4 + 2.4056 * k**6 - 4.5913 * k**8)
 
 
-@pytest.mark.parametrize("kind", OPERATORS)
+@pytest.mark.parametrize("kind", SLOW_VARIANTS)
 def test_settling_disc_terminal_velocity_faxen(kind):
     """A disc (rho_s = 2) settling midway between two vertical walls in a tall closed box reaches
     U = (rho_s - rho_f) g pi a^2 / (lambda mu) with Faxen's lambda (above). Set-up: gap H = 40,
@@ -288,7 +287,7 @@ def test_disc_added_into_a_spare_slot_moves_as_one_built_in():
     assert a["y"][1] < 43.5  # the added disc settles
 
 
-@pytest.mark.parametrize("kind", OPERATORS)
+@pytest.mark.parametrize("kind", SLOW_VARIANTS)
 def test_lone_disc_without_partners_skips_the_contact_pass_and_advects(kind):
     """A single mobile disc in a fully periodic box has nothing to touch: no contact pass and one
     DEM step per fluid step (model no more than the scene needs); with a wall it sub-cycles.
