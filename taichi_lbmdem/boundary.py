@@ -25,6 +25,22 @@ class NodeType(enum.IntEnum):
     BOUNDARY = 2  # on a solid surface (particle surface nodes); closed by Inamuro
 
 
+class CouplingKind(str, enum.Enum):
+    """How discs (mobile and fixed) meet the fluid (coupling.py, docs/method.md section 5):
+
+    - INAMURO: a wall layer of nodes closed by the Inamuro condition at the rigid velocity, the
+      force by surface-stress integration (the source study's method);
+    - BOUNCE_BACK: solid nodes inside the exact circle, interpolated bounce-back on the links that
+      cross it (Bouzidi, Firdaouss & Lallemand 2001), the force by momentum exchange on those links;
+    - PSM: no solid nodes; every node's cell carries the fraction the disc covers and the
+      partially saturated collision of Noble & Torczynski (1998), the force from its solid term.
+    """
+
+    INAMURO = "inamuro"
+    BOUNCE_BACK = "bounce_back"
+    PSM = "psm"
+
+
 class Face(str, enum.Enum):
     LEFT = "left"
     RIGHT = "right"

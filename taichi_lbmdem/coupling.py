@@ -37,7 +37,6 @@ would push it.
 """
 
 import dataclasses
-import enum
 import math
 
 import numpy as np
@@ -45,11 +44,12 @@ import taichi as ti
 import taichi.math as tm
 
 from . import runtime
-from .boundary import NodeType
+from .boundary import CouplingKind, NodeType
 from .equilibrium import equilibrium_deviation, momentum, vec9
 from .errors import ConfigError
 from .fluid import WallBody
 from .lattice import CX, CY, Q
+from .solid_links import cell_overlap
 
 # A disc covers the nodes within R + 1/2 of its centre. Its wall nodes, the outer layer of those,
 # then lie between about R - 1/2 and R + 1/2, centred on the true surface; with the nodes within
@@ -57,8 +57,9 @@ from .lattice import CX, CY, Q
 WALL_LAYER_OFFSET = 0.5
 
 
-class CouplingKind(str, enum.Enum):
-    SURFACE_STRESS = "surface_stress"
+#: How far beyond R a disc covers nodes, per coupling: Inamuro's wall layer straddles the surface;
+#: bounce-back's solid nodes lie inside the exact circle; PSM covers none (its cells carry fractions).
+COVER_OFFSET = {CouplingKind.INAMURO: WALL_LAYER_OFFSET, CouplingKind.BOUNCE_BACK: 0.0, CouplingKind.PSM: None}
 
 
 @dataclasses.dataclass
@@ -110,20 +111,29 @@ class IndexList:
 class Coupling:
     """Mobile discs as moving walls in the fluid, and the hydrodynamic forces on them."""
 
-    def __init__(self, fluid, particles, mobile: np.ndarray, measured: np.ndarray, stress: SurfaceStressConfig):
+    def __init__(self, fluid, particles, mobile: np.ndarray, measured: np.ndarray, stress: SurfaceStressConfig,
+                 kind: CouplingKind | str = CouplingKind.INAMURO):
         """mobile: indices of the discs that move (reconstructed each step); measured: indices of
         the discs whose hydrodynamic force is integrated (the mobile ones, plus fixed grains where
-        a scene asks for their drag)."""
+        a scene asks for their drag); kind: the :class:`CouplingKind` (the fluid model's)."""
         self.fluid = fluid
         self.particles = particles
+        self.kind = CouplingKind(kind)
+        self.wall_layers = self.kind is CouplingKind.INAMURO
+        self.links = self.kind is CouplingKind.BOUNCE_BACK
+        self.cells = self.kind is CouplingKind.PSM
+        self.holds_fluid = not self.cells  # covered nodes: PSM has none
         spare = particles.capacity - particles.n  # discs added later are mobile and measured
         self.mobile = IndexList(mobile, spare)
         self.measured = IndexList(measured, spare)
         radii = particles.radius.to_numpy()[mobile] if len(mobile) else np.zeros(1)
         # half-widths of the box of a disc's nodes (its covered radius) and of the box they can
         # have occupied at the last step (plus one node of motion: the Mach guard keeps |u| < 1)
-        self.half_cover = int(math.ceil(float(radii.max()) + WALL_LAYER_OFFSET))
-        self.half_box = self.half_cover + 1
+        reach = COVER_OFFSET[self.kind] if self.holds_fluid else 0.7072  # a PSM cell's half diagonal
+        self.half_cover = int(math.ceil(float(radii.max()) + reach))
+        # bounce-back lists the fluid nodes one node outside its solid ones
+        self.half_list = self.half_cover + (1 if self.kind is CouplingKind.BOUNCE_BACK else 0)
+        self.half_box = self.half_list + 1
         self.domain = fluid.domain
         self.nx, self.ny = fluid.nx, fluid.ny
         self.periodic_x, self.periodic_y = fluid.periodic_x, fluid.periodic_y
@@ -138,8 +148,13 @@ class Coupling:
         self.prev_owner = ti.field(ti.i32, shape=(self.nx, self.ny))
         self.seen = ti.field(ti.i32, shape=(self.nx, self.ny))
         self.booked = ti.field(ti.i32, shape=(self.nx, self.ny))
-        # per disc: the momentum its uncovered nodes took this step
+        # per disc: the momentum its uncovered nodes took this step, and its solid nodes (the
+        # body force's share under bounce-back: fixed grains counted once, mobile discs each step)
         self.exchange = ti.Vector.field(2, float, shape=particles.capacity)
+        self.solid_nodes = ti.field(ti.i32, shape=particles.capacity)
+        owners = fluid.static_owner[fluid.static_types == NodeType.SOLID]
+        self.solid_nodes.from_numpy(np.bincount(owners[owners >= 0], minlength=particles.capacity)
+                                    [: particles.capacity].astype(np.int32))
         # the covered nodes inside the mobile discs (they hold the fluid they covered), listed each step
         all_radii = np.append(radii, np.full(spare, radii.max()))
         self.interior_capacity = int(sum(math.pi * (r + 1.5) ** 2 for r in all_radii)) + 16
@@ -148,7 +163,7 @@ class Coupling:
         # Per-disc loops are short: on a CPU one thread avoids a thread-pool barrier per loop
         # (the same rule as the DEM's schedule); on a GPU they run in parallel.
         self.serial = particles.serial
-        self.forces = make_force_scheme(self, stress)
+        self.forces = make_force_scheme(self, stress, self.kind)
         # The serial DEM advance runs as the coupled kernel's last loop: one launch per step
         # (a launch costs as much as the DEM itself on a CPU).
         self.fused_dem = particles.serial and particles.n_mobile > 0
@@ -181,26 +196,48 @@ class Coupling:
 
     @ti.func
     def cover_if_inside(self, p: int, x: int, y: int):
-        """Mark node (x, y) SOLID of disc p if it lies within R_p + 1/2 (and is not static solid)."""
+        """Mark node (x, y) SOLID of disc p if it lies within R_p + COVER_OFFSET (and is not static solid)."""
         if self.static_type[x, y] == NodeType.FLUID:
             r = self.offset_from(p, x, y)
-            if r.dot(r) <= (self.particles.radius[p] + WALL_LAYER_OFFSET) ** 2:
+            if r.dot(r) <= (self.particles.radius[p] + ti.static(COVER_OFFSET[self.kind])) ** 2:
                 self.fluid.node_type[x, y] = ti.cast(NodeType.SOLID, ti.u8)
                 self.fluid.owner[x, y] = p
 
     @ti.func
     def reconstruct(self):
-        """Node types around every mobile disc from its current position, and its wall-node list."""
-        box, cover = ti.static(2 * self.half_box + 1, 2 * self.half_cover + 1)
+        """Node types around every mobile disc from its current position, and its lists."""
+        box = ti.static(2 * self.half_box + 1)
         self.tick[None] += 1
-        tick = self.tick[None]
+        self.fluid.surface_tick[None] = self.tick[None]
+        self.fluid.n_surface[None] = 0
+        self.n_interior[None] = 0
         ti.loop_config(serialize=self.serial)
-        for m, a, b in ti.ndrange(self.mobile.count[None], box, box):  # remember the types before
-            x, y, valid = self.box_node(self.mobile.ids[m], a, b, self.half_box)
-            if valid:
-                self.prev_type[x, y] = self.fluid.node_type[x, y]
-                self.prev_owner[x, y] = self.fluid.owner[x, y]
-                self.seen[x, y] = tick
+        for m in range(self.mobile.count[None]):
+            p = self.mobile.ids[m]
+            self.fluid.body_nodes[WallBody.DISCS + p] = 0
+            self.exchange[p] = tm.vec2(0.0)
+            self.solid_nodes[p] = 0
+        if ti.static(self.holds_fluid):
+            tick = self.tick[None]
+            ti.loop_config(serialize=self.serial)
+            for m, a, b in ti.ndrange(self.mobile.count[None], box, box):  # remember the types before
+                x, y, valid = self.box_node(self.mobile.ids[m], a, b, self.half_box)
+                if valid:
+                    self.prev_type[x, y] = self.fluid.node_type[x, y]
+                    self.prev_owner[x, y] = self.fluid.owner[x, y]
+                    self.seen[x, y] = tick
+            self.cover()
+        if ti.static(self.wall_layers):
+            self.list_wall_layers()
+        elif ti.static(self.links):
+            self.list_links()
+        else:
+            self.list_cells()
+
+    @ti.func
+    def cover(self):
+        """Covered nodes become SOLID of their disc, the rest of each box goes back to the static types."""
+        box, cover = ti.static(2 * self.half_box + 1, 2 * self.half_cover + 1)
         if ti.static(self.serial):
             # one thread, discs in turn: each forgets its own last nodes and covers its new ones
             # in one pass (a node another disc covered this step keeps that disc as its owner)
@@ -222,14 +259,33 @@ class Coupling:
                 x, y, valid = self.box_node(p, a, b, self.half_cover)
                 if valid:
                     self.cover_if_inside(p, x, y)
-        self.fluid.n_surface[None] = 0
-        self.n_interior[None] = 0
+
+    @ti.func
+    def list_surface_node(self, x: int, y: int, p: int, fraction: float):
+        """Append node (x, y) of disc p to the fluid's moving boundary list (once per step)."""
+        if ti.atomic_max(self.fluid.surface_stamp[x, y], self.tick[None]) < self.tick[None]:
+            ti.atomic_add(self.fluid.body_nodes[WallBody.DISCS + p], 1)
+            slot = ti.atomic_add(self.fluid.n_surface[None], 1)
+            if slot < self.fluid.surface_capacity:
+                self.fluid.surface_nodes[slot] = ti.Vector([x, y])
+                self.fluid.surface_owner[slot] = p
+                if ti.static(self.cells):
+                    self.fluid.surface_fraction[slot] = fraction
+
+    @ti.func
+    def list_interior_node(self, x: int, y: int, p: int):
+        ti.atomic_add(self.solid_nodes[p], 1)
+        slot = ti.atomic_add(self.n_interior[None], 1)
+        if slot < self.interior_capacity:
+            self.interior_nodes[slot] = ti.Vector([x, y])
+
+    @ti.func
+    def list_wall_layers(self):
+        """Inamuro: the covered nodes with an uncovered 8-neighbour become BOUNDARY, listed; the
+        rest hold their fluid."""
+        cover = ti.static(2 * self.half_cover + 1)
         ti.loop_config(serialize=self.serial)
-        for m in range(self.mobile.count[None]):
-            self.fluid.body_nodes[WallBody.DISCS + self.mobile.ids[m]] = 0
-            self.exchange[self.mobile.ids[m]] = tm.vec2(0.0)
-        ti.loop_config(serialize=self.serial)
-        for m, a, b in ti.ndrange(self.mobile.count[None], cover, cover):  # the surface layer, listed
+        for m, a, b in ti.ndrange(self.mobile.count[None], cover, cover):
             p = self.mobile.ids[m]
             x, y, valid = self.box_node(p, a, b, self.half_cover)
             if valid and self.fluid.owner[x, y] == p and self.fluid.node_type[x, y] == NodeType.SOLID:
@@ -240,14 +296,45 @@ class Coupling:
                         exposed = True
                 if exposed:
                     self.fluid.node_type[x, y] = ti.cast(NodeType.BOUNDARY, ti.u8)
-                    ti.atomic_add(self.fluid.body_nodes[WallBody.DISCS + p], 1)
-                    slot = ti.atomic_add(self.fluid.n_surface[None], 1)
-                    if slot < self.fluid.surface_capacity:
-                        self.fluid.surface_nodes[slot] = ti.Vector([x, y])
+                    self.list_surface_node(x, y, p, 1.0)
                 else:
-                    slot = ti.atomic_add(self.n_interior[None], 1)
-                    if slot < self.interior_capacity:
-                        self.interior_nodes[slot] = ti.Vector([x, y])
+                    self.list_interior_node(x, y, p)
+
+    @ti.func
+    def list_links(self):
+        """Bounce-back: every covered node holds its fluid; the fluid nodes with a link into the
+        disc (an 8-neighbour among its solid nodes) are listed."""
+        side = ti.static(2 * self.half_list + 1)
+        ti.loop_config(serialize=self.serial)
+        for m, a, b in ti.ndrange(self.mobile.count[None], side, side):
+            p = self.mobile.ids[m]
+            x, y, valid = self.box_node(p, a, b, self.half_list)
+            if valid:
+                if self.fluid.node_type[x, y] == NodeType.SOLID:
+                    if self.fluid.owner[x, y] == p:
+                        self.list_interior_node(x, y, p)
+                else:
+                    linked = False
+                    for i in ti.static(range(1, Q)):
+                        nx_, ny_, inside, _ = self.domain.wrap_node(x + CX[i], y + CY[i])
+                        if inside and self.fluid.node_type[nx_, ny_] == NodeType.SOLID:
+                            if self.fluid.owner[nx_, ny_] == p:
+                                linked = True
+                    if linked:
+                        self.list_surface_node(x, y, p, 1.0)
+
+    @ti.func
+    def list_cells(self):
+        """PSM: every node whose cell the disc overlaps is listed with the covered fraction."""
+        side = ti.static(2 * self.half_cover + 1)
+        ti.loop_config(serialize=self.serial)
+        for m, a, b in ti.ndrange(self.mobile.count[None], side, side):
+            p = self.mobile.ids[m]
+            x, y, valid = self.box_node(p, a, b, self.half_cover)
+            if valid and self.static_type[x, y] == NodeType.FLUID:
+                fraction = cell_overlap(self.offset_from(p, x, y), self.particles.radius[p])
+                if fraction > 0.0:
+                    self.list_surface_node(x, y, p, fraction)
 
     @ti.func
     def transitions(self, f: ti.template(), parity: int):
@@ -294,7 +381,7 @@ class Coupling:
         for k in range(self.fluid.n_surface[None]):
             node = self.fluid.surface_nodes[k]
             x, y = node[0], node[1]
-            p = self.fluid.owner[x, y]
+            p = self.fluid.surface_owner[k]
             share = self.fluid.body_mass[WallBody.DISCS + p] / self.fluid.body_nodes[WallBody.DISCS + p]
             u_wall = self.particles.velocity_at(p, tm.vec2(x, y))
             self.fluid.take_mass(f, parity, x, y, share, u_wall)
@@ -303,14 +390,16 @@ class Coupling:
     # ---------------------------------------------------------------- the coupled step
     @ti.kernel
     def _fluid_step(self, f: ti.template(), parity: int, drho: ti.template(), vel: ti.template(), pi: ti.template()):
-        self.reconstruct()  # 1. node types from the discs' positions, and their wall-node list
+        self.reconstruct()  # 1. node types from the discs' positions, and their boundary lists
         self.fluid.n_surface[None] = ti.min(self.fluid.n_surface[None], self.fluid.surface_capacity)
         self.n_interior[None] = ti.min(self.n_interior[None], self.interior_capacity)
-        self.transitions(f, parity)  # uncovered nodes restart at the rigid velocity
+        if ti.static(self.holds_fluid):
+            self.transitions(f, parity)  # uncovered nodes restart at the rigid velocity
         self.forces.request_moments(1)  # the moments the force scheme reads, recorded by 2.
-        self.fluid.fluid_stages(f, parity, drho, vel, pi)  # 2. LBM, discs' wall nodes at u_sl
-        self.hold_covered(f, 1 - parity)  # covered nodes keep their fluid
-        self.return_mass(f, 1 - parity)  # 3. each disc's closure mass back to its wall nodes
+        self.fluid.fluid_stages(f, parity, drho, vel, pi)  # 2. LBM, discs' boundaries at u_sl
+        if ti.static(self.holds_fluid):
+            self.hold_covered(f, 1 - parity)  # covered nodes keep their fluid
+            self.return_mass(f, 1 - parity)  # 3. each disc's closure mass back to its boundary nodes
         self.forces.apply(drho, vel, pi)  # 4. hydrodynamic force and torque
         self.forces.request_moments(0)
         if ti.static(self.fused_dem):  # 5. contacts, gravity and buoyancy, Newton-Euler
@@ -361,8 +450,6 @@ class SurfaceStress:
     for BGK and TRT (whose even part carries all of Pi) it is the paper's eq. (5); MRT relaxes the
     trace at s_e, which adds -((s_nu - s_e)/2) tr(Pi^neq)/2 n to the traction.
     """
-
-    kind = CouplingKind.SURFACE_STRESS
 
     def __init__(self, geometry, config: SurfaceStressConfig):
         config.validate()
@@ -475,8 +562,44 @@ class SurfaceStress:
             self.particles.t_hydro[p] = torque
 
 
-def make_force_scheme(geometry, config):
-    """The force scheme for a config; each scheme's config class names its kind."""
+@ti.data_oriented
+class LinkForces:
+    """Force and torque of the bounce-back and PSM couplings: what the fluid stage booked per disc
+    (FluidModel.link_force: the momentum exchanged on the links, or taken by the solid term of
+    the partially saturated cells), plus the momentum of the nodes the disc uncovered and, under
+    a body-force drive with bounce-back, G times the disc's solid nodes (the gradient the body
+    force stands for acts on the solid; PSM's cells feel the body force themselves). Reads no
+    recorded moments."""
+
+    def __init__(self, geometry, kind: CouplingKind):
+        self.geometry = geometry
+        self.particles = geometry.particles
+        self.measured = geometry.measured
+        self.serial = geometry.serial
+        self.solid_share = kind is CouplingKind.BOUNCE_BACK and geometry.fluid.with_force
+
+    @ti.func
+    def request_moments(self, value: ti.u8):
+        pass
+
+    @ti.func
+    def apply(self, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+        fluid = self.geometry.fluid
+        ti.loop_config(serialize=self.serial)
+        for m in range(self.measured.count[None]):
+            p = self.measured.ids[m]
+            force = fluid.link_force[p] + self.geometry.exchange[p]
+            if ti.static(self.solid_share):
+                force += tm.vec2(fluid.force) * self.geometry.solid_nodes[p]
+            self.particles.f_hydro[p] = force
+            self.particles.t_hydro[p] = fluid.link_torque[p]
+
+
+def make_force_scheme(geometry, config, kind: CouplingKind = CouplingKind.INAMURO):
+    """The force scheme of a coupling: surface stress for Inamuro (configured by a
+    SurfaceStressConfig), the booked link forces for bounce-back and PSM."""
+    if kind is not CouplingKind.INAMURO:
+        return LinkForces(geometry, kind)
     if isinstance(config, SurfaceStressConfig):
         return SurfaceStress(geometry, config)
     raise ConfigError(f"unknown fluid-force scheme config {config!r}; use SurfaceStressConfig")

@@ -20,12 +20,13 @@ import taichi as ti
 import taichi.math as tm
 
 from . import runtime
-from .boundary import Face, NodeType, inamuro_closure
+from .boundary import CouplingKind, Face, NodeType, cross2, inamuro_closure
 from .collision import CollisionKind, CollisionParams, collision_kind, make_collision
 from .domain import Domain
-from .equilibrium import density_deviation, momentum, second_moment, vec9
+from .equilibrium import density_deviation, equilibrium_deviation, momentum, second_moment, vec9
 from .errors import ConfigError
 from .lattice import CX, CY, OPP, WEIGHTS, Q, equilibrium_numpy
+from .solid_links import bfl_population, link_fraction, psm_weight
 
 
 @dataclasses.dataclass
@@ -154,12 +155,26 @@ def check_solid_thickness(types: np.ndarray, normal: np.ndarray) -> None:
         raise ConfigError(f"a solid (obstacle mask or grain) is too thin at node ({x}, {y}): make it at least 3 nodes across")
 
 
-def special_node_list(types: np.ndarray) -> np.ndarray:
-    """Domain edge nodes plus static wall nodes: the nodes the interior kernel cannot handle."""
+def special_node_list(types: np.ndarray, extra: np.ndarray | None = None) -> np.ndarray:
+    """Domain edge nodes plus static wall nodes (and ``extra`` ones: fluid nodes with links into a
+    bounce-back grain, partially covered nodes of a PSM grain): the nodes the interior kernel
+    cannot handle."""
     special = types == NodeType.BOUNDARY
+    if extra is not None:
+        special |= extra
     special[0, :] = special[-1, :] = True
     special[:, 0] = special[:, -1] = True
     return np.argwhere(special).astype(np.int32)
+
+
+def adjacent_owner(solid: np.ndarray, owner: np.ndarray, domain: Domain) -> np.ndarray:
+    """For every node outside ``solid`` with an 8-neighbour in it, that neighbour's owner (the
+    first found); -1 elsewhere."""
+    found = np.full(solid.shape, -1, dtype=np.int32)
+    for cx, cy in zip(CX[1:], CY[1:]):
+        near = shifted(solid, cx, cy, domain, outside=False) & ~solid & (found < 0)
+        found[near] = np.roll(np.roll(owner, -cx, axis=0), -cy, axis=1)[near]
+    return found
 
 
 class WallBody(enum.IntEnum):
@@ -173,11 +188,12 @@ class WallBody(enum.IntEnum):
 
 
 def wall_bodies(nodes: np.ndarray, types: np.ndarray, owner: np.ndarray, domain: Domain,
-                exempt_faces: set) -> np.ndarray:
+                exempt_faces: set, link_owner: np.ndarray | None = None) -> np.ndarray:
     """The WallBody of each listed special node: a static solid's wall node belongs to its grain
-    (or to the obstacle), an edge node to the faces (the side walls own the corners, as for the
-    wall velocity); -1 for nodes without a wall and for the nodes of the ``exempt_faces`` (walls
-    moving along their normal, which let fluid in or out)."""
+    (or to the obstacle), a fluid node with links into a bounce-back grain to that grain
+    (``link_owner``), an edge node to the faces (the side walls own the corners, as for the wall
+    velocity); -1 for nodes without a wall and for the nodes of the ``exempt_faces`` (walls moving
+    along their normal, which let fluid in or out)."""
     nx, ny = types.shape
     body = np.full(len(nodes), -1, dtype=np.int32)
     for k, (x, y) in enumerate(nodes):
@@ -185,6 +201,9 @@ def wall_bodies(nodes: np.ndarray, types: np.ndarray, owner: np.ndarray, domain:
             continue
         if types[x, y] == NodeType.BOUNDARY:
             body[k] = WallBody.DISCS + owner[x, y] if owner[x, y] >= 0 else WallBody.OBSTACLE
+            continue
+        if link_owner is not None and link_owner[x, y] >= 0:
+            body[k] = WallBody.DISCS + link_owner[x, y]
             continue
         face = None
         if not domain.periodic_x and x in (0, nx - 1):
@@ -257,6 +276,11 @@ class FluidModel:
     special-node loop then closes at the discs' velocity.
     static_solids: optional (mask, owner[, normal]) arrays (nx, ny[, 2]) of fixed grains,
     classified once; normal is the exact outward normal where known (discs).
+    discs: the disc geometry (the particle system: ``pos``, ``radius``, ``velocity_at``) where a
+    coupling needs it also for fixed grains (bounce-back links, PSM fractions); default: solids.
+    coupling: how discs meet the fluid (:class:`CouplingKind`): INAMURO wall layers, BOUNCE_BACK
+    links (the grains' mask is then all SOLID, its fluid neighbours special nodes), PSM cells.
+    static_fraction: PSM only, optional (fraction, owner) arrays (nx, ny) of the fixed grains.
     surface_capacity: room for the moving solids' wall nodes listed each step.
     record_moments: write the pre-collision moments (rho, u, Pi) each step where the
     surface-stress integration reads them (on by default with moving solids): the edge and wall
@@ -265,7 +289,8 @@ class FluidModel:
     """
 
     def __init__(self, cfg: FluidConfig, solids=None, static_solids=None, record_moments: bool | None = None,
-                 surface_capacity: int = 0):
+                 surface_capacity: int = 0, discs=None, coupling: CouplingKind | str = CouplingKind.INAMURO,
+                 static_fraction=None):
         cfg.validate()
         self.cfg = cfg
         self.domain = cfg.domain()
@@ -288,6 +313,10 @@ class FluidModel:
         exempt = {face for face in self.domain.walls if self.face_velocity[face][normal_axis[face]] != 0.0}
         self.solids = solids
         self.moving_solids = solids is not None
+        self.discs = discs if discs is not None else solids
+        self.coupling_kind = CouplingKind(coupling)
+        self.links = self.coupling_kind is CouplingKind.BOUNCE_BACK
+        self.psm = self.coupling_kind is CouplingKind.PSM
         self.record_moments = self.moving_solids if record_moments is None else bool(record_moments)
 
         mask = np.zeros((self.nx, self.ny), dtype=bool)
@@ -300,9 +329,21 @@ class FluidModel:
             owner = np.where(grain_mask, grain_owner, owner).astype(np.int32)
         types = classify_solid(mask, self.domain)
         normal = estimate_normals(mask, types, self.domain)
-        if static_solids is not None and len(static_solids) > 2:
+        if static_solids is not None and len(static_solids) > 2 and static_solids[2] is not None:
             exact = static_solids[2]
             normal = np.where(grain_mask[..., None], exact, normal)
+        extra = None
+        link_owner = None
+        if static_solids is not None and self.links:  # bounce-back grains: solid inside, links outside
+            types[grain_mask] = NodeType.SOLID
+            normal[grain_mask] = 0.0
+            link_owner = adjacent_owner(grain_mask, owner, self.domain)
+            extra = link_owner >= 0
+        fraction = np.zeros((self.nx, self.ny))
+        fraction_owner = np.full((self.nx, self.ny), -1, dtype=np.int32)
+        if static_fraction is not None:  # PSM grains: partially saturated cells, no solid nodes
+            fraction, fraction_owner = (np.asarray(a) for a in static_fraction)
+            extra = fraction > 0.0
         check_solid_thickness(types, normal)
         self.static_normal = ti.Vector.field(2, float, shape=(self.nx, self.ny))
         self.static_normal.from_numpy(normal.astype(runtime.numpy_float()))
@@ -311,27 +352,41 @@ class FluidModel:
         self.static_types = types
         self.static_owner = owner
         self.has_solids = bool(mask.any()) or self.moving_solids
+        self.static_fraction = ti.field(float, shape=(self.nx, self.ny) if self.psm else (1, 1))
+        self.static_fraction_owner = ti.field(ti.i32, shape=(self.nx, self.ny) if self.psm else (1, 1))
+        if self.psm:
+            self.static_fraction.from_numpy(fraction.astype(runtime.numpy_float()))
+            self.static_fraction_owner.from_numpy(fraction_owner.astype(np.int32))
         self.node_type = ti.field(ti.u8, shape=(self.nx, self.ny))
         self.owner = ti.field(ti.i32, shape=(self.nx, self.ny))  # particle index of solid nodes, -1 if none
         self.node_type.from_numpy(types)
         self.owner.from_numpy(owner)
-        nodes = special_node_list(types)
+        nodes = special_node_list(types, extra)
         self.n_special = len(nodes)
         self.special_nodes = ti.Vector.field(2, ti.i32, shape=max(self.n_special, 1))
         self.special_nodes.from_numpy(nodes if len(nodes) else np.zeros((1, 2), np.int32))
-        body = wall_bodies(nodes, types, owner, self.domain, exempt)
+        body = wall_bodies(nodes, types, owner, self.domain, exempt, link_owner)
         self.special_body = ti.field(ti.i32, shape=max(self.n_special, 1))
         self.special_body.from_numpy(body if len(body) else np.full(1, -1, np.int32))
         # per wall body: its wall nodes (the static ones counted here, the mobile discs' by the
         # coupling each step) and the mass its closure created this step (created minus dropped)
-        n_discs = solids.capacity if solids is not None else int(owner.max(initial=-1)) + 1
+        n_discs = self.discs.capacity if self.discs is not None else int(owner.max(initial=-1)) + 1
         self.n_bodies = WallBody.DISCS + max(n_discs, 0)
         counts = np.bincount(body[body >= 0], minlength=self.n_bodies).astype(np.int32)
         self.body_nodes = ti.field(ti.i32, shape=self.n_bodies)
         self.body_nodes.from_numpy(counts)
         self.body_mass = ti.field(float, shape=self.n_bodies)
-        # wall nodes of moving solids, filled each step by the coupling's reconstruction
+        # per disc: the force and torque on it from its bounce-back links or PSM cells this step
+        self.link_force = ti.Vector.field(2, float, shape=max(n_discs, 1))
+        self.link_torque = ti.field(float, shape=max(n_discs, 1))
+        # the moving discs' boundary nodes, listed each step by the coupling's reconstruction:
+        # Inamuro wall nodes, fluid nodes with links into a disc, or PSM cells; with their disc,
+        # their covered fraction (PSM) and a stamp (the coupling's step count) on the nodes listed
         self.surface_nodes = ti.Vector.field(2, ti.i32, shape=max(int(surface_capacity), 1))
+        self.surface_owner = ti.field(ti.i32, shape=max(int(surface_capacity), 1))
+        self.surface_fraction = ti.field(float, shape=max(int(surface_capacity), 1) if self.psm else 1)
+        self.surface_stamp = ti.field(ti.i32, shape=(self.nx, self.ny) if self.moving_solids else (1, 1))
+        self.surface_tick = ti.field(ti.i32, shape=())
         self.n_surface = ti.field(ti.i32, shape=())
         self.surface_capacity = int(surface_capacity)
         # lane blocks (x, j) whose moments the force scheme reads this step (1) or not (0)
@@ -493,44 +548,56 @@ class FluidModel:
         return u
 
     @ti.func
-    def update_node(self, f: ti.template(), b_in: int, x: int, y: int, body: int, drho: ti.template(),
-                    vel: ti.template(), pi: ti.template()):
-        """Pull, close unknown directions, collide, store: any node, at any position.
+    def pull_node(self, f: ti.template(), b_in: int, x: int, y: int):
+        """The populations arriving at node (x, y) from buffer b_in: (g, unknown, blocked,
+        from_face). A source that is solid or beyond a wall face leaves its direction unknown and
+        blocked (the node's own population opp(i) streams into the solid and is dropped).
 
         Streaming across a periodic face that carries a pressure drop adds the density jump to
         the population, w_i delta_rho (:meth:`Domain.density_jump`): the image seen across the
-        face is the node one period away, whose density differs by 3 dp and whose momentum is
-        the same (mass flux continuous). On a link crossing the face the two directions get
-        opposite shifts with the same weight, so the jump moves no mass.
-
-        Mass budget of a wall node (a node with unknown directions): the closure creates the
-        unknown populations, and populations are dropped: the node's own ones streaming into a
-        solid or out of the domain, and incoming ones the closure replaces. Their difference,
-        the node's mass surplus, is booked to the node's wall ``body`` (the domain's faces, the
-        obstacle, a grain or a disc: :class:`WallBody`) and each body's total is taken back in
-        equal shares from its wall nodes after the step (:meth:`return_wall_mass`, and the
-        coupling's for mobile discs). The step then conserves the fluid mass exactly. Node by
-        node the surplus is large at a singular corner (a lid's, where the wall velocity jumps):
-        there mass is created at one end of the lid and dropped at the other; summed over the
-        walls it is the closure's small net mass error, which this returns.
-        """
+        face is the node one period away, whose density differs by 3 dp and whose momentum is the
+        same (mass flux continuous). On a link crossing the face the two directions get opposite
+        shifts with the same weight, so the jump moves no mass."""
         g = vec9(0.0)
         unknown = vec9(0.0)
-        blocked = vec9(0.0)  # source solid or outside: the own population opp(i) is dropped
-        jump = vec9(0.0)  # density jump of the source of direction i
-        u_wall = tm.vec2(0.0)
+        blocked = vec9(0.0)
         from_face = False
         for i in ti.static(range(Q)):
             sx, sy, inside, periods = self.domain.wrap_node(x - CX[i], y - CY[i])
             if inside and self.node_type[sx, sy] != NodeType.SOLID:
+                jump = 0.0
                 if ti.static(self.with_pressure_jump):
-                    jump[i] = self.domain.density_jump(periods, self.delta_rho[None]) * WEIGHTS[i]
-                g[i] = self.get(f, b_in, i, sx, sy) + jump[i]
+                    jump = self.domain.density_jump(periods, self.delta_rho[None]) * WEIGHTS[i]
+                g[i] = self.get(f, b_in, i, sx, sy) + jump
             else:
                 unknown[i] = 1.0
                 blocked[i] = 1.0
                 if not inside:
                     from_face = True
+        return g, unknown, blocked, from_face
+
+    @ti.func
+    def update_node(self, f: ti.template(), b_in: int, x: int, y: int, body: int, drho: ti.template(),
+                    vel: ti.template(), pi: ti.template()):
+        """Pull, close unknown directions, collide, store: any node, at any position.
+
+        Unknown directions: from a bounce-back disc's solid node, the interpolated bounce-back on
+        that link (:meth:`bounce_back_links`); the rest (wall faces, obstacles, Inamuro wall
+        nodes) by the Inamuro closure.
+
+        Mass budget of a node with unknown directions: the closure creates the unknown
+        populations, and populations are dropped: the node's own ones streaming into a solid or
+        out of the domain, and incoming ones the closure replaces. Their difference, the node's
+        mass surplus, is booked to the node's wall ``body`` (the domain's faces, the obstacle, a
+        grain or a disc: :class:`WallBody`) and each body's total is taken back in equal shares
+        from its wall nodes after the step (:meth:`return_wall_mass`, and the coupling's for
+        mobile discs). The step then conserves the fluid mass exactly. Node by node the surplus
+        is large at a singular corner (a lid's, where the wall velocity jumps): there mass is
+        created at one end of the lid and dropped at the other; summed over the walls it is the
+        closure's small net mass error, which this returns.
+        """
+        g, unknown, blocked, from_face = self.pull_node(f, b_in, x, y)
+        u_wall = tm.vec2(0.0)
         if from_face:
             u_wall = self.face_wall_velocity(x, y)
         if ti.static(self.has_solids):
@@ -549,14 +616,99 @@ class FluidModel:
             g_here = vec9(0.0)
             for i in ti.static(range(Q)):
                 g_here[i] = self.get(f, b_in, i, x, y)
-            closed = inamuro_closure(g, unknown, u_wall, g_here, 0.5 * tm.vec2(self.force))
+            replaced = unknown
+            closed = g
+            if ti.static(self.links):
+                closed, unknown = self.bounce_back_links(f, b_in, x, y, closed, unknown, g_here)
+            if unknown.sum() > 0:
+                closed = inamuro_closure(closed, unknown, u_wall, g_here, 0.5 * tm.vec2(self.force))
             surplus = 0.0  # created minus dropped, in deviations (the w_i cancel)
             for i in ti.static(range(Q)):
-                surplus += unknown[i] * (closed[i] - g[i]) - blocked[i] * g_here[OPP[i]]
+                surplus += replaced[i] * (closed[i] - g[i]) - blocked[i] * g_here[OPP[i]]
             if body >= 0:
                 ti.atomic_add(self.body_mass[body], surplus)
             g = closed
         out, drho_node, u = self.collision.collide(g, tm.vec2(self.force))
+        self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
+
+    @ti.func
+    def bounce_back_links(self, f: ti.template(), b_in: int, x: int, y: int, g: vec9, unknown: vec9, g_here: vec9):
+        """Fill the directions arriving from a disc's solid node by the interpolated bounce-back of
+        Bouzidi, Firdaouss & Lallemand (2001) on the link, and book the momentum the link exchanges
+        with the disc (its force and torque this step).
+
+        For direction i (into the fluid) whose source x - c_i is inside disc p, the partner
+        population left x along c_o = -c_i and met the exact surface at link fraction q
+        (solid_links.link_fraction), where the disc moves at u_w = u_p + Omega x r. The link's
+        momentum exchange is (f*_o(x) + f_i(x)) c_o: what the fluid sent into the wall and got
+        back, which conserves the momentum of fluid and discs together exactly. Returns the
+        populations and the directions still unknown (from walls that are not discs)."""
+        for i in ti.static(range(1, Q)):
+            if unknown[i] != 0.0:
+                sx, sy, inside, _ = self.domain.wrap_node(x - CX[i], y - CY[i])
+                if inside:
+                    p = self.owner[sx, sy]
+                    if p >= 0:
+                        o = ti.static(OPP[i])
+                        c_o = tm.vec2(CX[o], CY[o])
+                        offset = self.domain.min_image(tm.vec2(x, y) - self.discs.pos[p])
+                        q = link_fraction(offset, c_o, self.discs.radius[p])
+                        bx, by, behind_inside, periods = self.domain.wrap_node(x + CX[i], y + CY[i])
+                        behind_ok = 0
+                        out_behind = 0.0
+                        if behind_inside:
+                            if self.node_type[bx, by] != NodeType.SOLID:
+                                behind_ok = 1
+                                out_behind = self.get(f, b_in, o, bx, by)
+                                if ti.static(self.with_pressure_jump):
+                                    out_behind += self.domain.density_jump(periods, self.delta_rho[None]) * WEIGHTS[o]
+                        point = tm.vec2(x, y) + q * c_o
+                        u_w = self.discs.velocity_at(p, point)
+                        moving = 6.0 * WEIGHTS[i] * (CX[i] * u_w[0] + CY[i] * u_w[1])
+                        g[i] = bfl_population(q, g_here[o], out_behind, g_here[i], moving, behind_ok)
+                        unknown[i] = 0.0
+                        exchange = (g_here[o] + g[i] + 2.0 * WEIGHTS[i]) * c_o
+                        ti.atomic_add(self.link_force[p], exchange)
+                        ti.atomic_add(self.link_torque[p], cross2(offset + q * c_o, exchange))
+        return g, unknown
+
+    @ti.func
+    def update_psm_node(self, f: ti.template(), b_in: int, x: int, y: int, p: int, fraction: float,
+                        drho: ti.template(), vel: ti.template(), pi: ti.template()):
+        """A node whose cell disc p covers by ``fraction``: the partially saturated collision of
+        Noble & Torczynski (1998),
+
+            f_i* = f_i + (1 - B) Omega_i^fluid + B Omega_i^s,
+            Omega_i^s = [f_opp(i) - f_opp(i)^eq(rho, u)] - [f_i - f_i^eq(rho, u_s)],
+
+        with B = psm_weight(fraction, tau) and u_s the disc's rigid velocity at the node. The
+        solid term conserves mass; the momentum it gives the fluid, B sum_i Omega_i^s c_i, is
+        taken from the disc (its force and torque this step). Directions from wall faces are
+        closed first, as at any node."""
+        g, unknown, blocked, from_face = self.pull_node(f, b_in, x, y)
+        if unknown.sum() > 0:  # a PSM cell on a wall face: the face's closure first, its mass booked
+            g_here = vec9(0.0)
+            for i in ti.static(range(Q)):
+                g_here[i] = self.get(f, b_in, i, x, y)
+            closed = inamuro_closure(g, unknown, self.face_wall_velocity(x, y), g_here, 0.5 * tm.vec2(self.force))
+            surplus = 0.0
+            for i in ti.static(range(Q)):
+                surplus += unknown[i] * (closed[i] - g[i]) - blocked[i] * g_here[OPP[i]]
+            ti.atomic_add(self.body_mass[WallBody.FACES], surplus)
+            g = closed
+        out, drho_node, u = self.collision.collide(g, tm.vec2(self.force))
+        weight = psm_weight(fraction, ti.static(self.cfg.tau))
+        u_s = self.discs.velocity_at(p, tm.vec2(x, y))
+        eq_fluid = equilibrium_deviation(drho_node, u)
+        eq_solid = equilibrium_deviation(drho_node, u_s)
+        gain = tm.vec2(0.0)
+        for i in ti.static(range(Q)):
+            o = ti.static(OPP[i])
+            solid_term = (g[o] - eq_fluid[o]) - (g[i] - eq_solid[i])
+            out[i] = g[i] + (1.0 - weight) * (out[i] - g[i]) + weight * solid_term
+            gain += weight * solid_term * tm.vec2(CX[i], CY[i])
+        ti.atomic_add(self.link_force[p], -gain)
+        ti.atomic_add(self.link_torque[p], -cross2(self.domain.min_image(tm.vec2(x, y) - self.discs.pos[p]), gain))
         self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
 
     @ti.func
@@ -575,17 +727,17 @@ class FluidModel:
 
     @ti.func
     def moving_wall_node(self, x: int, y: int) -> bool:
-        """A wall node of a moving solid (listed in surface_nodes this step)."""
+        """A boundary node of a moving disc (listed in surface_nodes this step)."""
         moving = False
         if ti.static(self.moving_solids):
-            moving = self.node_type[x, y] == NodeType.BOUNDARY and self.static_type_of(x, y) != NodeType.BOUNDARY
+            moving = self.surface_stamp[x, y] == self.surface_tick[None]
         return moving
 
     @ti.func
     def update_special_nodes(self, f: ti.template(), b_in: int, drho: ti.template(), vel: ti.template(),
                              pi: ti.template()):
-        """Domain edges and static wall nodes (listed once at set-up), then the moving surfaces'
-        wall nodes (listed each step by the coupling): one loop, so the closure is compiled once."""
+        """Domain edges and static wall nodes (listed once at set-up), then the moving discs'
+        boundary nodes (listed each step by the coupling): one loop, so the closure is compiled once."""
         for n in range(self.n_special + self.n_surface[None]):
             node = ti.Vector([0, 0])
             if n < self.n_special:
@@ -597,9 +749,20 @@ class FluidModel:
                 for i in ti.static(range(Q)):
                     self.put(f, 1 - b_in, i, x, y, 0.0)
             elif n >= self.n_special:
-                self.update_node(f, b_in, x, y, WallBody.DISCS + self.owner[x, y], drho, vel, pi)
+                k = n - self.n_special
+                if ti.static(self.psm):
+                    self.update_psm_node(f, b_in, x, y, self.surface_owner[k], self.surface_fraction[k], drho, vel, pi)
+                else:
+                    self.update_node(f, b_in, x, y, WallBody.DISCS + self.surface_owner[k], drho, vel, pi)
             elif not self.moving_wall_node(x, y):  # those are in the second list
-                self.update_node(f, b_in, x, y, self.special_body[n], drho, vel, pi)
+                if ti.static(self.psm):
+                    if self.static_fraction[x, y] > 0.0:
+                        self.update_psm_node(f, b_in, x, y, self.static_fraction_owner[x, y],
+                                             self.static_fraction[x, y], drho, vel, pi)
+                    else:
+                        self.update_node(f, b_in, x, y, self.special_body[n], drho, vel, pi)
+                else:
+                    self.update_node(f, b_in, x, y, self.special_body[n], drho, vel, pi)
 
     @ti.func
     def return_wall_mass(self, f: ti.template(), b_out: int):
@@ -626,8 +789,12 @@ class FluidModel:
 
     @ti.func
     def clear_wall_mass(self):
+        """A new step's books: the bodies' closure mass, the discs' link forces."""
         for body in range(self.n_bodies):
             self.body_mass[body] = 0.0
+        for p in range(self.link_force.shape[0]):
+            self.link_force[p] = tm.vec2(0.0)
+            self.link_torque[p] = 0.0
 
     # ------------------------------------------------------------------ moments
     @ti.kernel

@@ -34,12 +34,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .boundary import Face, Wall
+from .boundary import CouplingKind, Face, Wall
 from .collision import CollisionKind, CollisionParams, collision_kind
 from .errors import ConfigError
 from .fluid import FluidConfig
 
-__all__ = ["CollisionKind", "CollisionParams", "Face", "Scene", "Wall"]
+__all__ = ["CollisionKind", "CollisionParams", "CouplingKind", "Face", "Scene", "Wall"]
 
 @dataclasses.dataclass
 class ParticleSpec:
@@ -59,6 +59,7 @@ class ParticleSpec:
     stress: object
     fixed_forces: np.ndarray
     save_every: int
+    coupling: CouplingKind = CouplingKind.INAMURO
 
 
 Diagnostic = Callable[["object"], float]
@@ -135,7 +136,8 @@ class Scene:
     # -- particles -------------------------------------------------------------------
     def add_particles(self, x, y, diameter, density, fixed=None, vx=None, vy=None, omega=None, *,
                       gravity: tuple[float, float] = (0.0, 0.0), fluid_density: float = 1.0,
-                      contact=None, stress=None, fixed_forces: bool = False, save_every: int = 0) -> None:
+                      contact=None, stress=None, fixed_forces: bool = False, save_every: int = 0,
+                      coupling: str = "inamuro") -> None:
         """Rigid discs (one call per scene; arrays or scalars, lattice units).
 
         x, y: centres; diameter; density rho_s (the fluid's is ``fluid_density``, normally 1);
@@ -148,10 +150,20 @@ class Scene:
         fixed_forces: also integrate the fluid force on fixed grains (off: a scene pays for it
         only where it reports the grains' drag).
         save_every: steps between frames of particles.npz (0: every ``output_every`` steps).
+        coupling: how the discs (mobile and fixed) meet the fluid, a
+        :class:`~taichi_lbmdem.boundary.CouplingKind`: "inamuro" (the default, the source study's:
+        Inamuro wall layers and the surface-stress force; ``stress`` configures it),
+        "bounce_back" (interpolated bounce-back links, momentum-exchange force) or "psm"
+        (partially saturated cells, Noble & Torczynski 1998).
         """
         if self.particles is not None:
             raise ConfigError("add_particles was already called: pass all discs in one call")
         n = np.atleast_1d(np.asarray(x, dtype=np.float64)).size
+        try:
+            kind = CouplingKind(coupling)
+        except ValueError:
+            raise ConfigError(f"coupling={coupling!r} is unknown; use one of: "
+                              f"{', '.join(k.value for k in CouplingKind)} (e.g. --set coupling=inamuro)") from None
 
         def full(v, default=0.0):
             return np.broadcast_to(np.asarray(default if v is None else v, dtype=np.float64), (n,)).copy()
@@ -162,6 +174,7 @@ class Scene:
             vx=full(vx), vy=full(vy), omega=full(omega), gravity=tuple(float(g) for g in gravity),
             fluid_density=float(fluid_density), contact=contact, stress=stress,
             fixed_forces=np.broadcast_to(np.asarray(fixed_forces, dtype=bool), (n,)).copy(), save_every=int(save_every),
+            coupling=kind,
         )
 
     # -- initial state ---------------------------------------------------------------

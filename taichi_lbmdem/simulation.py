@@ -8,12 +8,13 @@ import math
 import numpy as np
 
 from . import snode_trees
-from .boundary import NodeType
-from .coupling import WALL_LAYER_OFFSET
+from .boundary import CouplingKind, NodeType
+from .coupling import COVER_OFFSET, WALL_LAYER_OFFSET
 from .errors import ConfigError
 from .fluid import FluidModel
 from .lattice import CS2
 from .scene import Scene
+from .solid_links import cell_overlap_np
 
 log = logging.getLogger(__name__)
 
@@ -66,13 +67,24 @@ class Simulation:
         grains = np.flatnonzero(spec.fixed)
         mobile = np.flatnonzero(~spec.fixed)
         check_disc_resolution(spec, mobile)
-        mask, owner, normal = disc_mask(domain, spec.x[grains], spec.y[grains], spec.diameter[grains] / 2, grains)
+        kind = spec.coupling
+        radii = spec.diameter[grains] / 2
+        static = dict(static_solids=None, static_fraction=None)
+        if kind is CouplingKind.PSM:
+            static["static_fraction"] = grain_fractions(domain, spec.x[grains], spec.y[grains], radii, grains)
+        else:
+            static["static_solids"] = disc_mask(domain, spec.x[grains], spec.y[grains], radii, grains,
+                                                offset=COVER_OFFSET[kind])
         measured = np.flatnonzero(~spec.fixed | spec.fixed_forces)
-        self.model = FluidModel(scene.fluid, solids=self.particles if len(mobile) else None,
-                                static_solids=(mask, owner, normal), record_moments=len(measured) > 0,
-                                surface_capacity=surface_capacity(self._mobile_radii(spec, mobile) + WALL_LAYER_OFFSET))
+        mobile_radii = self._mobile_radii(spec, mobile)
+        capacity = (int(sum(np.pi * (r + 1.5) ** 2 for r in mobile_radii)) + 16 if kind is CouplingKind.PSM
+                    else surface_capacity(mobile_radii + 1.0))
+        self.model = FluidModel(scene.fluid, solids=self.particles if len(mobile) else None, discs=self.particles,
+                                coupling=kind, record_moments=len(measured) > 0 and kind is CouplingKind.INAMURO,
+                                surface_capacity=capacity, **static)
         if len(measured):
-            self.coupling = Coupling(self.model, self.particles, mobile, measured, spec.stress or SurfaceStressConfig())
+            self.coupling = Coupling(self.model, self.particles, mobile, measured, spec.stress or SurfaceStressConfig(),
+                                     kind=kind)
             self._step = self.coupling.step
         else:
             self._step = self.model.step
@@ -277,8 +289,8 @@ def surface_capacity(radii) -> int:
     return int(sum(3.0 * math.pi * (r + 1.0) + 8 for r in radii)) + 16
 
 
-def disc_mask(domain, x, y, radius, ids):
-    """Nodes with |node - centre| <= R + 1/2 for each disc (nearest periodic image), the disc
+def disc_mask(domain, x, y, radius, ids, offset: float = WALL_LAYER_OFFSET):
+    """Nodes with |node - centre| <= R + offset for each disc (nearest periodic image), the disc
     owning each, and the outward normal."""
     nx, ny = domain.nx, domain.ny
     mask = np.zeros((nx, ny), dtype=bool)
@@ -287,10 +299,27 @@ def disc_mask(domain, x, y, radius, ids):
     gx, gy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
     for cx, cy, r, k in zip(x, y, radius, ids):
         dx, dy = domain.min_image_np(gx - cx, gy - cy)
-        inside = dx * dx + dy * dy <= (r + WALL_LAYER_OFFSET) ** 2
+        inside = dx * dx + dy * dy <= (r + offset) ** 2
         mask |= inside
         owner[inside] = k
         dist = np.sqrt(dx * dx + dy * dy)
         safe = np.where(dist > 0, dist, 1.0)
         normal[inside] = np.stack([dx / safe, dy / safe], axis=-1)[inside]
     return mask, owner, normal
+
+
+def grain_fractions(domain, x, y, radius, ids):
+    """PSM: the fraction of every node's cell that each fixed grain covers (solid_links.cell_overlap),
+    summed over the grains and capped at 1, and the grain covering most of each cell (-1: none)."""
+    nx, ny = domain.nx, domain.ny
+    fraction = np.zeros((nx, ny))
+    owner = np.full((nx, ny), -1, dtype=np.int32)
+    best = np.zeros((nx, ny))
+    gx, gy = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
+    for cx, cy, r, k in zip(x, y, radius, ids):
+        dx, dy = domain.min_image_np(gx - cx, gy - cy)
+        cover = cell_overlap_np(dx, dy, r)
+        fraction += cover
+        owner[cover > best] = k
+        best = np.maximum(best, cover)
+    return np.minimum(fraction, 1.0), owner
