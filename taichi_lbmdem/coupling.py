@@ -568,7 +568,7 @@ class LinkForces:
     (FluidModel.link_force: the momentum exchanged on the links, or taken by the solid term of
     the partially saturated cells), plus the momentum of the nodes the disc uncovered and, under
     a body-force drive with bounce-back, G times the disc's solid nodes (the gradient the body
-    force stands for acts on the solid; PSM's cells feel the body force themselves). Reads no
+    force stands for acts on the solid; PSM books G B per cell with its solid term). Reads no
     recorded moments."""
 
     def __init__(self, geometry, kind: CouplingKind):

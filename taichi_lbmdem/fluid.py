@@ -707,8 +707,11 @@ class FluidModel:
             solid_term = (g[o] - eq_fluid[o]) - (g[i] - eq_solid[i])
             out[i] = g[i] + (1.0 - weight) * (out[i] - g[i]) + weight * solid_term
             gain += weight * solid_term * tm.vec2(CX[i], CY[i])
-        ti.atomic_add(self.link_force[p], -gain)
-        ti.atomic_add(self.link_torque[p], -cross2(self.domain.min_image(tm.vec2(x, y) - self.discs.pos[p]), gain))
+        # The Guo source acts on the fluid's share (1 - B) only; the gradient a body force stands
+        # for acts on the solid's share B too, as on the solid nodes of the other couplings.
+        taken = gain - weight * tm.vec2(self.force)
+        ti.atomic_add(self.link_force[p], -taken)
+        ti.atomic_add(self.link_torque[p], -cross2(self.domain.min_image(tm.vec2(x, y) - self.discs.pos[p]), taken))
         self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
 
     @ti.func
