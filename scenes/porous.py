@@ -49,6 +49,7 @@ class Params:
     ny: int = 100  # lattice nodes along y (walls on the outer rows)
     tau: float = 0.65  # relaxation time of the shear stress; nu = (tau - 1/2)/3
     collision: str = "bgk"  # collision operator: bgk (the paper's), trt or mrt (README, "Collision operators")
+    coupling: str = "inamuro"  # disc-fluid coupling: inamuro (the paper's), bounce_back or psm (README, "Couplings")
     model: int = 1  # 1: dp = dp1; 2: dp = 2.5 dp1 (the paper's two models)
     dp1: float = 8e-3  # pressure drop per period of model 1 [lattice pressure]
     fines: int = 36  # number of mobile fines
@@ -119,7 +120,8 @@ def build(p: Params) -> Scene:
     fixed = np.concatenate([np.zeros(n_fines, bool), np.ones(len(gx), bool)])
     contact = ContactParams(restitution=p.restitution, friction=p.friction, max_overlap=p.max_overlap,
                             impact_speed=p.impact_speed)
-    scene.add_particles(x, y, d, 1.0, fixed=fixed, contact=contact, stress=SurfaceStressConfig(points=p.stress_points))
+    scene.add_particles(x, y, d, 1.0, fixed=fixed, contact=contact, stress=SurfaceStressConfig(points=p.stress_points),
+                        coupling=p.coupling)
     scene.frame_every = p.frame_every
     scene.frame_field = "speed"
     scene.frame_crop = (80, 186, 0, p.ny)  # the paper shows 80 <= x <= 185

@@ -45,6 +45,7 @@ class Params:
     ny: int = 81  # lattice nodes along y
     tau: float = 0.8  # relaxation time of the shear stress; nu = (tau - 1/2)/3
     collision: str = "bgk"  # collision operator: bgk (the paper's), trt or mrt (README, "Collision operators")
+    coupling: str = "inamuro"  # disc-fluid coupling: inamuro (the paper's), bounce_back or psm (README, "Couplings")
     rows: int = 5  # rows of discs in the initial packing
     columns: int = 7  # discs per row
     diameter: float = 7.0  # mean disc diameter [lattice units]
@@ -109,7 +110,7 @@ def build(p: Params) -> Scene:
     contact = ContactParams(restitution=p.restitution, friction=p.friction, max_overlap=p.max_overlap,
                             impact_speed=p.impact_speed)
     scene.add_particles(x, y, d, p.density, gravity=(0.0, -p.gravity), contact=contact,
-                        stress=SurfaceStressConfig(points=p.stress_points))
+                        stress=SurfaceStressConfig(points=p.stress_points), coupling=p.coupling)
     scene.frame_every = p.frame_every
     scene.frame_field = "vy"
     radius = d / 2

@@ -1,39 +1,44 @@
-"""Fluid-particle coupling: moving Inamuro walls on disc surfaces, surface-stress forces.
+"""Fluid-particle coupling: how discs (mobile and fixed) meet the fluid, and their forces.
+
+One coupling per scene (:class:`~taichi_lbmdem.boundary.CouplingKind`, ``add_particles(...,
+coupling=...)``); each provides the solid's boundary treatment, the force and torque, and the
+treatment of nodes that change type:
+
+- INAMURO (the source study's, the default): nodes within R + 1/2 are covered; the covered
+  nodes with an uncovered 8-neighbour are wall nodes closed by the Inamuro condition at the
+  local rigid velocity u_sl = u_p + Omega x (x - x_p); the force is the surface-stress integral
+  on a circle R + delta (:class:`SurfaceStress`, Inamuro, Maeba & Ogino 2000).
+- BOUNCE_BACK: nodes within R are covered (SOLID); every direction a fluid node pulls from a
+  covered node is filled by the interpolated bounce-back of Bouzidi, Firdaouss & Lallemand
+  (2001) at the exact link fraction q, with the moving-wall term; the force is the momentum
+  exchanged on those links (:class:`LinkForces`, FluidModel.bounce_back_links).
+- PSM: no node is covered; every node whose unit cell the disc overlaps (by the exact area
+  fraction, solid_links.cell_overlap) collides with the partially saturated operator of Noble &
+  Torczynski (1998); the force is the momentum its solid term takes (:class:`LinkForces`,
+  FluidModel.update_psm_node).
 
 Per coupled step (docs/method.md section 7):
 
-1. :meth:`Coupling.reconstruct`: node types from the current discs, over each mobile disc's
-   bounding box only. A node within R_p + 1/2 of the centre is covered; the covered nodes with
-   an uncovered 8-neighbour are BOUNDARY (wall) nodes, the rest SOLID. Fixed grains are part of
-   the static geometry, classified once by :class:`~taichi_lbmdem.fluid.FluidModel`. Nodes that
-   change between carrying fluid and SOLID are booked (:meth:`Coupling.transitions`, below).
-2. The fluid step, with the discs' BOUNDARY nodes closed by the Inamuro condition at the local
-   rigid velocity u_sl = u_p + Omega x (x - x_p).
-3. :meth:`Coupling.return_mass`: each disc's mass ledger goes back to its wall nodes.
-4. The force scheme, :class:`SurfaceStress` (Inamuro, Maeba & Ogino 2000): force and torque on
-   each mobile disc (and on fixed grains whose drag a scene asks for).
+1. :meth:`Coupling.reconstruct`: node types and the boundary lists (wall layers, link nodes or
+   cells) from the current discs, over each mobile disc's bounding box only. Fixed grains are
+   part of the static geometry, classified once by :class:`~taichi_lbmdem.fluid.FluidModel`.
+2. :meth:`Coupling.transitions`: the nodes a disc uncovered this step restart (below).
+3. The fluid step, with the discs' boundaries at u_sl; covered nodes keep their fluid.
+4. :meth:`Coupling.return_mass`: each disc's closure mass goes back to its boundary nodes.
+5. The force scheme: force and torque on each mobile disc (and on fixed grains whose drag a
+   scene asks for).
 
-Node transitions and the mass ledger. A disc moving less than a node per step changes nodes
-only through its wall layer: a fluid node it reaches becomes a wall node (it keeps its
-populations), a wall node it leaves becomes fluid (likewise). Two transitions move fluid in or
-out of the books:
-
-- covered (fluid or wall node -> SOLID): the node's mass m = sum_i f_i and momentum
-  j = sum_i f_i c_i leave the fluid. j goes to the disc (added to its hydrodynamic force this
-  step), m to the disc's ledger as -m;
-- uncovered (SOLID -> wall or fluid node, at the disc's rear): the node starts from the
-  equilibrium f^eq(rho_n, u_sl), rho_n the mean density of its neighbours that carried fluid
-  before this step (seen across a periodic face with the pressure jump), u_sl the rigid velocity
-  there; +rho_n goes to the ledger, -rho_n u_sl to the disc's force.
-
-The closure books the mass it creates at the disc's wall nodes (created minus dropped
-populations, see :meth:`FluidModel.update_node`) into the same ledger. After the fluid step the
-ledger L_p of disc p is returned to its n_p wall nodes, each losing L_p / n_p from its rest
-population f_0 (which carries no momentum). The fluid mass is then conserved exactly, step by
-step, while the displaced fluid stays where the moving walls put it: at a translating disc the
-mass created at the front balances, on average, the mass covered there, so L_p fluctuates
-around zero and its return is a small pressure monopole around the disc, not a dipole that
-would push it.
+Nodes that change type (bounce-back and Inamuro; PSM has none). A covered node keeps ("holds")
+the populations it had, frozen (:meth:`Coupling.hold_covered`), so its mass and momentum stay
+in the books (Simulation.mass, Simulation.fluid_momentum count it). When the disc uncovers it,
+the node restarts from f^eq(rho_held, u_sl) and the momentum difference, j_held - rho_held u_sl,
+goes to the disc (:attr:`Coupling.exchange`). The closure's mass surplus at a disc's boundary
+(Inamuro: created minus dropped populations; bounce-back: the moving-wall term) is booked to the
+disc and returned after the fluid step as an equilibrium increment at u_sl, the disc paying its
+momentum. With bounce-back this makes the classic link exchange (f*_o + f_i) c_o plus the
+returned mass's momentum equal to the Galilean-invariant exchange of Wen et al. (2014),
+(c_o - u_w) f*_o - (c_i - u_w) f_i, and fluid and discs together conserve mass and momentum
+exactly (tests/test_couplings.py).
 """
 
 import dataclasses

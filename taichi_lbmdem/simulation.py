@@ -12,7 +12,7 @@ from .boundary import CouplingKind, NodeType
 from .coupling import COVER_OFFSET, WALL_LAYER_OFFSET
 from .errors import ConfigError
 from .fluid import FluidModel
-from .lattice import CS2
+from .lattice import CS2, CX, CY
 from .scene import Scene
 from .solid_links import cell_overlap_np
 
@@ -204,6 +204,15 @@ class Simulation:
             g = self.state.deviations()
             self._cache["mass"] = float(holds.sum() + g.sum(axis=0, dtype=np.float64)[holds].sum())
         return self._cache["mass"]
+
+    def fluid_momentum(self) -> np.ndarray:
+        """Total fluid momentum (P_x, P_y) = sum_i f_i c_i over the nodes mass() counts (the covered
+        nodes too: their held fluid's momentum goes to the disc when they are uncovered),
+        float64, from the populations as stored (post-collision)."""
+        self._require_open()
+        holds = self.model.static_types != NodeType.SOLID
+        g = self.state.deviations()[:, holds]
+        return np.array([np.asarray(CX, np.float64) @ g.sum(axis=1), np.asarray(CY, np.float64) @ g.sum(axis=1)])
 
     def kinetic_energy(self) -> float:
         """Sum over fluid nodes of rho |u|^2 / 2 (lattice units, per unit depth)."""

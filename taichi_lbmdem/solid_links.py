@@ -5,20 +5,13 @@ Populations are deviations g = f - w (taichi_lbmdem/equilibrium.py); lattice uni
 - :func:`link_fraction`: where a lattice link from a fluid node meets a disc's exact surface.
 - :func:`bfl_population`: the interpolated bounce-back of Bouzidi, Firdaouss & Lallemand (Phys.
   Fluids 13, 3452, 2001) on a moving wall.
-- :func:`cell_overlap`: the fraction of a node's unit cell that a disc covers.
+- :func:`cell_overlap`: the fraction of a node's unit cell that a disc covers (exact).
 - :func:`psm_weight`: the partially saturated method's weighting of Noble & Torczynski (Int. J.
   Mod. Phys. C 9, 1189, 1998).
 """
 
 import taichi as ti
 import taichi.math as tm
-
-#: Gauss-Legendre nodes and weights on [0, 1] (8 points), for cell_overlap's integral along x.
-_GAUSS_X = (0.019855071751231856, 0.10166676129318664, 0.2372337950418355, 0.4082826787521751,
-            0.5917173212478249, 0.7627662049581645, 0.8983332387068134, 0.9801449282487681)
-_GAUSS_W = (0.05061426814518813, 0.11119051722668724, 0.15685332293894364, 0.18134189168918100,
-            0.18134189168918100, 0.15685332293894364, 0.11119051722668724, 0.05061426814518813)
-
 
 @ti.func
 def link_fraction(offset: tm.vec2, c: tm.vec2, radius: float) -> float:
@@ -57,11 +50,20 @@ def bfl_population(q: float, out_here: float, out_behind: float, in_here: float,
 
 
 @ti.func
+def _chord_primitive(t: float, radius: float) -> float:
+    """H(t) = integral of h(s) = sqrt(R^2 - s^2) from 0 to t, for |t| <= R."""
+    tc = ti.min(ti.max(t, -radius), radius)
+    return 0.5 * (tc * ti.sqrt(ti.max(radius * radius - tc * tc, 0.0)) + radius * radius * ti.asin(tc / radius))
+
+
+@ti.func
 def cell_overlap(offset: tm.vec2, radius: float) -> float:
     """Fraction of the unit cell [-1/2, 1/2]^2 around a node at ``offset`` from a disc's centre
-    that lies inside the disc: the chord length inside the cell, exact along y, integrated
-    along x by 8-point Gauss-Legendre. Zero or one at once when the cell lies wholly outside or
-    inside (accuracy: tests/test_couplings.py, against a 2000^2 sampling)."""
+    that lies inside the disc, exact: the area is the integral over x of the chord inside the
+    cell, min(y1, h) - max(y0, -h) with h = sqrt(R^2 - x^2); between the breakpoints (the cell's
+    sides, x = +-R and the x where h meets y0 or y1) each bound is either a constant or +-h, whose
+    integral is known in closed form. Zero or one at once when the cell lies wholly outside or
+    inside."""
     dist = offset.norm()
     area = 0.0
     if dist - 0.7072 >= radius:
@@ -69,13 +71,34 @@ def cell_overlap(offset: tm.vec2, radius: float) -> float:
     elif dist + 0.7072 <= radius:
         area = 1.0
     else:
+        x0, x1 = offset[0] - 0.5, offset[0] + 0.5
+        y0, y1 = offset[1] - 0.5, offset[1] + 0.5
+        r2 = radius * radius
+        s0 = ti.sqrt(ti.max(r2 - y0 * y0, 0.0))
+        s1 = ti.sqrt(ti.max(r2 - y1 * y1, 0.0))
+        cuts = ti.Vector([x0, x1, -radius, radius, -s0, s0, -s1, s1])
         for k in ti.static(range(8)):
-            x = offset[0] - 0.5 + _GAUSS_X[k]
-            if x * x < radius * radius:
-                h = ti.sqrt(radius * radius - x * x)
-                top = ti.min(offset[1] + 0.5, h)
-                bottom = ti.max(offset[1] - 0.5, -h)
-                area += _GAUSS_W[k] * ti.max(top - bottom, 0.0)
+            cuts[k] = ti.min(ti.max(cuts[k], x0), x1)
+        for i in ti.static(range(8)):  # sort (a fixed network: eight values)
+            for j in ti.static(range(7 - i)):
+                lo = ti.min(cuts[j], cuts[j + 1])
+                hi = ti.max(cuts[j], cuts[j + 1])
+                cuts[j], cuts[j + 1] = lo, hi
+        for k in ti.static(range(7)):
+            a, b = cuts[k], cuts[k + 1]
+            if b > a:
+                mid = 0.5 * (a + b)
+                if mid * mid < r2:
+                    h = ti.sqrt(r2 - mid * mid)
+                    top_is_h = h < y1
+                    bottom_is_h = -h > y0
+                    top = y1 if not top_is_h else h
+                    bottom = y0 if not bottom_is_h else -h
+                    if top > bottom:
+                        primitive = _chord_primitive(b, radius) - _chord_primitive(a, radius)
+                        upper = primitive if top_is_h else y1 * (b - a)
+                        lower = -primitive if bottom_is_h else y0 * (b - a)
+                        area += upper - lower
     return area
 
 
@@ -88,16 +111,34 @@ def psm_weight(solid_fraction: float, tau: float) -> float:
 
 
 def cell_overlap_np(dx, dy, radius: float):
-    """cell_overlap in NumPy, for arrays of node offsets (dx, dy) from a disc's centre (the fixed
-    grains' fractions, set up once)."""
+    """cell_overlap in NumPy (the same closed form), for arrays of node offsets (dx, dy) from a
+    disc's centre (the fixed grains' fractions, set up once)."""
     import numpy as np
 
-    dx, dy = np.asarray(dx, dtype=np.float64), np.asarray(dy, dtype=np.float64)
-    area = np.zeros(np.broadcast(dx, dy).shape)
-    for gx, gw in zip(_GAUSS_X, _GAUSS_W):
-        x = dx - 0.5 + gx
-        h = np.sqrt(np.clip(radius * radius - x * x, 0.0, None))
-        area += gw * np.clip(np.minimum(dy + 0.5, h) - np.maximum(dy - 0.5, -h), 0.0, None)
+    dx, dy = np.broadcast_arrays(np.asarray(dx, dtype=np.float64), np.asarray(dy, dtype=np.float64))
+    r2 = radius * radius
+    x0, x1, y0, y1 = dx - 0.5, dx + 0.5, dy - 0.5, dy + 0.5
+    s0 = np.sqrt(np.clip(r2 - y0 * y0, 0.0, None))
+    s1 = np.sqrt(np.clip(r2 - y1 * y1, 0.0, None))
+    full = np.full_like(dx, radius)
+    cuts = np.stack([x0, x1, -full, full, -s0, s0, -s1, s1])
+    cuts = np.sort(np.clip(cuts, x0, x1), axis=0)
+
+    def primitive(t):
+        t = np.clip(t, -radius, radius)
+        return 0.5 * (t * np.sqrt(np.clip(r2 - t * t, 0.0, None)) + r2 * np.arcsin(t / radius))
+
+    area = np.zeros_like(dx)
+    for k in range(7):
+        a, b = cuts[k], cuts[k + 1]
+        mid = 0.5 * (a + b)
+        h = np.sqrt(np.clip(r2 - mid * mid, 0.0, None))
+        top_is_h, bottom_is_h = h < y1, -h > y0
+        top = np.where(top_is_h, h, y1)
+        bottom = np.where(bottom_is_h, -h, y0)
+        p = primitive(b) - primitive(a)
+        piece = np.where(top_is_h, p, y1 * (b - a)) - np.where(bottom_is_h, -p, y0 * (b - a))
+        area += np.where((b > a) & (mid * mid < r2) & (top > bottom), piece, 0.0)
     dist = np.hypot(dx, dy)
     area[dist - 0.7072 >= radius] = 0.0
     area[dist + 0.7072 <= radius] = 1.0

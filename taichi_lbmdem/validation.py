@@ -143,3 +143,39 @@ def square_array_drag_measured(sim, force: float, tau: float) -> float:
     grain, U the superficial velocity (the mean of u_x over the whole cell, solids counting 0)."""
     u = float(sim.velocity()[..., 0].mean())
     return force * sim.nx * sim.ny / (viscosity(tau) * u)
+
+
+def drag_box_scene(n: int, diameter: float, dp: float, steps: int, drive: str = "pressure", tau: float = 1.0,
+                   shift=(0.0, 0.0), **particle_options) -> Scene:
+    """A fixed disc in a fully periodic n x n box (a square array), driven by a pressure drop dp
+    per period or the equivalent body force dp / n; at steady state the disc's drag balances
+    the drive, F = dp n. ``particle_options`` go to Scene.add_particles (coupling=, stress=)."""
+    drive_kw = dict(pressure_drop=dp) if drive == "pressure" else dict(body_force=(dp / n, 0.0))
+    scene = Scene("drag_box", n, n, tau, steps=steps, **drive_kw)
+    scene.add_particles([n / 2 + shift[0]], [n / 2 + shift[1]], [diameter], [1.0], fixed=[True], fixed_forces=True,
+                        **particle_options)
+    return scene
+
+
+def uniform_stream_scene(speed=(0.02, 0.005), n=(80, 60), diameter: float = 10.0, tau: float = 0.8,
+                         **particle_options) -> Scene:
+    """A neutrally buoyant disc carried by a uniform stream in a doubly periodic box, started at
+    the stream's velocity, off the lattice nodes: by Galilean invariance nothing changes."""
+    scene = Scene("uniform_stream", n[0], n[1], tau)
+    scene.set_initial(1.0, np.broadcast_to(np.asarray(speed, dtype=np.float64), (n[0], n[1], 2)))
+    scene.add_particles([0.4 * n[0] + 0.3], [0.5 * n[1] + 0.7], [diameter], [1.0], vx=[speed[0]], vy=[speed[1]],
+                        **particle_options)
+    return scene
+
+
+def colliding_discs_scene(n: int = 48, tau: float = 0.8, seed: int = 3, **particle_options) -> Scene:
+    """Three discs of different sizes and densities, two of them on a collision course, in a
+    wall-free doubly periodic box whose fluid starts with a random velocity field (|u| ~ 0.01):
+    every disc covers and uncovers nodes, touches another and crosses no wall. No body force:
+    the fluid and the discs together conserve mass and momentum."""
+    rng = np.random.default_rng(seed)
+    scene = Scene("colliding_discs", n, n, tau)
+    scene.set_initial(1.0, 0.01 * rng.standard_normal((n, n, 2)))
+    scene.add_particles([12.3, 30.6, 24.1], [14.2, 16.7, 36.4], [10.0, 8.0, 9.0], [1.5, 2.0, 1.2],
+                        vx=[0.02, -0.02, 0.0], vy=[0.0, 0.005, -0.02], omega=[0.001, 0.0, -0.002], **particle_options)
+    return scene
