@@ -4,7 +4,11 @@ Times each stage through its own launcher on the scene as built (after a short w
 that the discs are in motion), repeated and best-of. The coupled step itself fuses the first
 four stages into one kernel; its time is reported as ``coupled_step``.
 
-    python benchmarks/coupled_stages.py [--scenes sediment,porous] [--threads 2] [--fp 32] [--warmup 500]
+    python benchmarks/coupled_stages.py [--scenes sediment,porous] [--couplings inamuro,bounce_back,psm]
+                                        [--threads 2] [--fp 32] [--warmup 500]
+
+For bounce-back and PSM "stress" is the booking of the link forces (no moments are recorded)
+and "disc_surfaces" their link or cell nodes.
 
 Writes benchmarks/out/coupled_stages.csv and .json.
 """
@@ -58,13 +62,13 @@ def fused_tasks(step, repeats: int) -> dict:
     return {name: float(np.median(t)) for name, t in sorted(times.items(), key=lambda kv: int(kv[0].split("_")[1]))}
 
 
-def stage_times(scene_name: str, warmup: int, repeats: int) -> dict:
+def stage_times(scene_name: str, warmup: int, repeats: int, coupling_kind: str = "inamuro") -> dict:
     import taichi as ti
 
     from taichi_lbmdem.loader import build_scene
     from taichi_lbmdem.simulation import Simulation
 
-    scene, _ = build_scene(str(ROOT / "scenes" / f"{scene_name}.py"), [])
+    scene, _ = build_scene(str(ROOT / "scenes" / f"{scene_name}.py"), [f"coupling={coupling_kind}"])
     sim = Simulation(scene)
     sim.advance(warmup)
     model, coupling, state = sim.model, sim.coupling, sim.state
@@ -96,12 +100,13 @@ def stage_times(scene_name: str, warmup: int, repeats: int) -> dict:
     model.n_surface[None] = surfaces
     return {
         "scene": scene_name,
+        "coupling": coupling_kind,
         "grid": [sim.nx, sim.ny],
         "particles": sim.particles.n,
         "mobile": sim.particles.n_mobile,
         "wall_nodes": int(surfaces),
         "dem_substeps": sim.particles.n_substeps,
-        "stress_points": coupling.forces.config.points,
+        "stress_points": coupling.forces.config.points if coupling_kind == "inamuro" else 0,
         # which physics the scene switched on: the stages that exist for it
         "physics": {
             "fixed_grains_static": int(sim.particles.fixed_np.sum()),
@@ -118,6 +123,7 @@ def stage_times(scene_name: str, warmup: int, repeats: int) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", default="sediment,porous")
+    parser.add_argument("--couplings", default="inamuro", help="comma-separated: inamuro, bounce_back, psm")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--fp", type=int, default=32)
     parser.add_argument("--warmup", type=int, default=500)
@@ -127,7 +133,8 @@ def main() -> None:
 
     runtime.init("cpu", args.fp, threads=args.threads, profile=True)
     load_before = os.getloadavg()
-    rows = [stage_times(name, args.warmup, args.repeats) for name in args.scenes.split(",")]
+    rows = [stage_times(name, args.warmup, args.repeats, kind) for name in args.scenes.split(",")
+            for kind in args.couplings.split(",")]
     OUT.mkdir(parents=True, exist_ok=True)
     meta = {
         "threads": args.threads,
@@ -140,7 +147,8 @@ def main() -> None:
     stages = ["coupled_step", "reconstruct", "moment_requests", "lbm", "disc_surfaces", "stress", "dem"]
     with open(OUT / "coupled_stages.csv", "w", newline="") as fh:
         writer = csv.writer(fh)
-        writer.writerow(["scene", "nx", "ny", "mobile", "wall_nodes", "stage", "microseconds", "fraction_of_step"])
+        writer.writerow(["scene", "nx", "ny", "mobile", "wall_nodes", "stage", "microseconds", "fraction_of_step",
+                         "coupling"])
         for row in rows:
             step = row["microseconds"]["coupled_step"]
             for stage in stages:
@@ -154,10 +162,11 @@ def main() -> None:
                         stage,
                         f"{us:.1f}",
                         f"{us / step:.3f}",
+                        row["coupling"],
                     ]
                 )
     for row in rows:
-        print(row["scene"], {k: round(v, 1) for k, v in row["microseconds"].items()}, row["physics"])
+        print(row["scene"], row["coupling"], {k: round(v, 1) for k, v in row["microseconds"].items()}, row["physics"])
     print("load", meta["load_before"], meta["load_after"])
 
 

@@ -216,7 +216,7 @@ def case_drag(cfg: dict) -> dict:
 def case_settling(cfg: dict) -> dict:
     from taichi_lbmdem.scene import Face, Scene, Wall
     from taichi_lbmdem.simulation import Simulation
-    from tests.test_particles import faxen_drag_coefficient
+    from taichi_lbmdem.validation import faxen_drag_coefficient
 
     d = float(cfg["D"])
     a = d / 2

@@ -2,8 +2,9 @@
 
 One grain per doubly periodic square cell. For each coupling, solid fraction c and grain
 diameter D (the cell L = round(D sqrt(pi / c) / 2), the diameter then set so that c is exact),
-the grain sits at ``--positions`` seeded random sub-node offsets from the cell centre; the cell
-runs to steady state (the mean velocity changing by < 1e-6 relative over 1,000 steps; Stokes
+the grain sits at ``--positions`` seeded random sub-node offsets from the cell centre (one
+Simulation per cell: validation.square_array_drags); the
+cell runs to steady state (the mean velocity changing by < --tolerance, default 1e-6, relative over 1,000 steps; Stokes
 flow, body force G = 1e-6). Reported per (coupling, c, D): the mean relative error of F/(mu U)
 (F = G L^2 from the cell's momentum balance, U the superficial velocity) against the table, the
 max - min spread over the positions, and the coupling's reported force over the balance.
@@ -15,6 +16,8 @@ Usage::
 
     python benchmarks/square_array.py [--couplings inamuro,bounce_back,psm]
         [--fractions 0.05,0.1,0.2,0.3,0.4,0.5,0.6] [--diameters 16] [--positions 8] [--tau 1.0] [--fp 64]
+        [--tolerance 1e-6] [--name square_array]
+    python benchmarks/square_array.py --merge square_array_inamuro,square_array_bounce_back,square_array_psm
 """
 
 from __future__ import annotations
@@ -36,24 +39,40 @@ def cell_for(c: float, diameter: float) -> int:
     return int(round(diameter * math.sqrt(math.pi / c) / 2.0))
 
 
-def steady_drag(coupling: str, c: float, cell: int, shift, tau: float, max_steps: int = 200000):
-    from taichi_lbmdem import validation
-    from taichi_lbmdem.coupling import SurfaceStressConfig
-    from taichi_lbmdem.simulation import Simulation
+def plot(summary: list, tau: float, positions: int, name: str) -> None:
+    import matplotlib
 
-    stress = SurfaceStressConfig(points=400) if coupling == "inamuro" else None
-    scene = validation.square_array_scene(c, cell, shift, tau, FORCE, stress=stress, coupling=coupling)
-    with Simulation(scene) as sim:
-        previous = None
-        while sim.step_count < max_steps:
-            sim.advance(1000)
-            u = float(sim.velocity()[..., 0].mean())
-            if previous is not None and abs(u - previous) < 1e-6 * abs(u):
-                break
-            previous = u
-        drag = validation.square_array_drag_measured(sim, FORCE, tau)
-        reported = float(sim.particles.f_hydro.to_numpy()[0, 0]) / (FORCE * cell * cell)
-        return drag, reported, sim.step_count
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    diameters = sorted({e["diameter_nominal"] for e in summary})
+    fig, axes = plt.subplots(1, len(diameters), figsize=(6.5 * len(diameters), 4.2), squeeze=False)
+    for ax, diameter in zip(axes[0], diameters):
+        for coupling in dict.fromkeys(e["coupling"] for e in summary):
+            ss = [e for e in summary if e["coupling"] == coupling and e["diameter_nominal"] == diameter
+                  and "mean_error" in e]
+            if ss:
+                ax.errorbar([e["solid_fraction"] for e in ss], [100 * e["mean_error"] for e in ss],
+                            yerr=[50 * e["spread"] for e in ss], marker="o", capsize=3, label=coupling)
+        ax.axhline(0, color="0.5", lw=0.8)
+        ax.axhspan(-1, 1, color="0.9", zorder=0)
+        ax.set_xlabel("solid fraction c")
+        ax.set_ylabel("F/(mu U) error vs Sangani & Acrivos [%]\n(bars: max - min over grain positions)")
+        ax.set_title(f"Square array, D = {diameter:g}, tau = {tau}, {positions} positions")
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(ROOT / "assets" / f"{name}.png", dpi=130)
+
+
+def merge(names: list, name: str) -> int:
+    """One summary and chart from several runs' outputs (e.g. one run per coupling)."""
+    runs = [json.loads((ROOT / "benchmarks" / "out" / f"{n}.json").read_text()) for n in names]
+    summary = [e for r in runs for e in r["summary"]]
+    (ROOT / "benchmarks" / "out" / f"{name}.json").write_text(
+        json.dumps({"tau": runs[0]["tau"], "fp": runs[0]["fp"], "positions": runs[0]["positions"], "merged": names,
+                    "summary": summary}, indent=2) + "\n")
+    plot(summary, runs[0]["tau"], runs[0]["positions"], name)
+    return 0
 
 
 def main(argv=None) -> int:
@@ -66,8 +85,12 @@ def main(argv=None) -> int:
     p.add_argument("--fp", type=int, default=64)
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--seed", type=int, default=11)
+    p.add_argument("--tolerance", type=float, default=1e-6, help="steady when U changes less over 1,000 steps")
     p.add_argument("--name", default="square_array", help="output name (benchmarks/out/NAME.*, assets/NAME.png)")
+    p.add_argument("--merge", default="", help="comma-separated output names to merge into --name (no runs)")
     args = p.parse_args(argv)
+    if args.merge:
+        return merge(args.merge.split(","), args.name)
     from taichi_lbmdem import runtime
 
     runtime.init("cpu", args.fp, threads=args.threads)
@@ -83,23 +106,24 @@ def main(argv=None) -> int:
                 cell = cell_for(c, diameter)
                 reference = validation.square_array_drag(c)
                 errors, reported = [], []
-                for shift in shifts:
-                    row = {"coupling": coupling, "diameter_nominal": diameter, "cell": cell, "solid_fraction": c,
-                           "diameter": validation.array_diameter(c, cell), "shift_x": shift[0], "shift_y": shift[1],
-                           "reference": reference}
+                base = {"coupling": coupling, "diameter_nominal": diameter, "cell": cell, "solid_fraction": c,
+                        "diameter": validation.array_diameter(c, cell), "reference": reference}
+                try:
+                    runs = validation.square_array_drags(coupling, c, cell, shifts, args.tau, FORCE, args.tolerance)
+                except ConfigError:  # too short a period for a held mobile disc: fixed grains, one per run
                     try:
-                        drag, rep, steps = steady_drag(coupling, c, cell, shift, args.tau)
+                        runs = validation.square_array_drags(coupling, c, cell, shifts, args.tau, FORCE,
+                                                             args.tolerance, held=False)
                     except ConfigError as exc:
-                        row.update(status="refused", reason=str(exc))
-                        rows.append(row)
-                        print(row, flush=True)
-                        break
+                        rows.append(dict(base, status="refused", reason=str(exc)))
+                        print(rows[-1], flush=True)
+                        runs = []
+                for shift, (drag, rep, steps) in zip(shifts, runs):
                     errors.append(drag / reference - 1)
                     reported.append(rep)
-                    row.update(status="ok", drag=drag, error=drag / reference - 1, reported_over_balance=rep,
-                               steps=steps)
-                    rows.append(row)
-                    print(row, flush=True)
+                    rows.append(dict(base, shift_x=float(shift[0]), shift_y=float(shift[1]), status="ok", drag=drag,
+                                     error=drag / reference - 1, reported_over_balance=rep, steps=steps))
+                    print(rows[-1], flush=True)
                 entry = {"coupling": coupling, "diameter_nominal": diameter, "cell": cell, "solid_fraction": c,
                          "diameter": validation.array_diameter(c, cell), "positions": len(errors)}
                 if errors:
@@ -120,28 +144,7 @@ def main(argv=None) -> int:
         w.writerows(rows)
     (out / f"{args.name}.json").write_text(json.dumps({"tau": args.tau, "fp": args.fp, "positions": args.positions,
                                                        "summary": summary}, indent=2) + "\n")
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    diameters = sorted({e["diameter_nominal"] for e in summary})
-    fig, axes = plt.subplots(1, len(diameters), figsize=(6.5 * len(diameters), 4.2), squeeze=False)
-    for ax, diameter in zip(axes[0], diameters):
-        for coupling in dict.fromkeys(e["coupling"] for e in summary):
-            ss = [e for e in summary if e["coupling"] == coupling and e["diameter_nominal"] == diameter
-                  and "mean_error" in e]
-            if ss:
-                ax.errorbar([e["solid_fraction"] for e in ss], [100 * e["mean_error"] for e in ss],
-                            yerr=[50 * e["spread"] for e in ss], marker="o", capsize=3, label=coupling)
-        ax.axhline(0, color="0.5", lw=0.8)
-        ax.axhspan(-1, 1, color="0.9", zorder=0)
-        ax.set_xlabel("solid fraction c")
-        ax.set_ylabel("F/(mu U) error vs Sangani & Acrivos [%]\n(bars: max - min over grain positions)")
-        ax.set_title(f"Square array, D = {diameter:g}, tau = {args.tau}, {args.positions} positions")
-        ax.legend()
-    fig.tight_layout()
-    fig.savefig(ROOT / "assets" / f"{args.name}.png", dpi=130)
+    plot(summary, args.tau, args.positions, args.name)
     for s in summary:
         print(s)
     return 0

@@ -13,6 +13,7 @@ Populations are deviations g = f - w (taichi_lbmdem/equilibrium.py); lattice uni
 import taichi as ti
 import taichi.math as tm
 
+
 @ti.func
 def link_fraction(offset: tm.vec2, c: tm.vec2, radius: float) -> float:
     """q in (0, 1]: the fraction of the link from a node at ``offset`` from a disc's centre along

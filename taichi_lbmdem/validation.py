@@ -126,15 +126,18 @@ def crossing_scene(case: str, steps: int, save_every: int, tau: float = 0.8, u_m
 
 
 def square_array_scene(solid_fraction: float, cell: int, shift=(0.0, 0.0), tau: float = 1.0, force: float = 1e-6,
-                       **particle_options) -> Scene:
+                       held_density: float | None = None, **particle_options) -> Scene:
     """One fixed grain per doubly periodic square cell of side L at solid fraction c, its centre at
     the cell's middle moved by ``shift`` (sub-node positions), driven by a body force G along x
     (Stokes flow: U ~ G L^2 / (mu K) is ~1e-5 at the defaults). The grain reports its force
-    (fixed_forces). ``particle_options`` go to Scene.add_particles (e.g. stress=...)."""
+    (fixed_forces). With ``held_density`` the grain is instead a mobile disc of that density
+    (rho_s / rho_f), for a caller that holds it at rest and moves it between positions without a
+    new Simulation. ``particle_options`` go to Scene.add_particles (e.g. stress=..., coupling=...)."""
     d = array_diameter(solid_fraction, cell)
     scene = Scene("square_array", cell, cell, tau, body_force=(force, 0.0))
-    scene.add_particles([cell / 2 + shift[0]], [cell / 2 + shift[1]], [d], [1.0], fixed=[True], fixed_forces=True,
-                        **particle_options)
+    held = held_density is not None
+    scene.add_particles([cell / 2 + shift[0]], [cell / 2 + shift[1]], [d], [held_density if held else 1.0],
+                        fixed=[not held], fixed_forces=not held, **particle_options)
     return scene
 
 
@@ -143,6 +146,64 @@ def square_array_drag_measured(sim, force: float, tau: float) -> float:
     grain, U the superficial velocity (the mean of u_x over the whole cell, solids counting 0)."""
     u = float(sim.velocity()[..., 0].mean())
     return force * sim.nx * sim.ny / (viscosity(tau) * u)
+
+
+#: The grain is a mobile disc this heavy (rho_s / rho_f), held at rest between positions: the
+#: coupled step reconstructs mobile discs every step, so one compiled Simulation serves all the
+#: sub-node positions of a cell (a fixed grain is static geometry, compiled in). Under the drag
+#: (~1e-4) it accelerates by ~1e-14 per step and is set back to rest every 1,000 steps.
+HELD_DENSITY = 1e10
+
+
+def square_array_drags(coupling: str, c: float, cell: int, shifts, tau: float = 1.0, force: float = 1e-6,
+                       tolerance: float = 1e-6, max_steps: int = 200000, held: bool = True) -> list:
+    """Square-array cells (square_array_scene) at each sub-node grain position in turn, each run
+    to steady state (U changing by less than ``tolerance`` relative over 1,000 steps): a list of
+    (F/(mu U) from the momentum balance, the coupling's reported force over the balance, steps).
+
+    held: one Simulation, the grain a heavy mobile disc (HELD_DENSITY) held at rest and moved
+    between the positions (at most 0.2 node per step); a cell too short for a mobile disc (the
+    period check) needs held=False: a fixed grain and one Simulation per position."""
+    from .coupling import SurfaceStressConfig
+    from .simulation import Simulation
+
+    stress = SurfaceStressConfig(points=400) if coupling == "inamuro" else None
+    if not held:
+        results = []
+        for shift in shifts:
+            with Simulation(square_array_scene(c, cell, shift, tau, force, stress=stress, coupling=coupling)) as sim:
+                results.append(_run_to_steady(sim, force, tau, tolerance, max_steps, held=False))
+        return results
+    scene = square_array_scene(c, cell, shifts[0], tau, force, stress=stress, coupling=coupling,
+                               held_density=HELD_DENSITY)
+    results = []
+    with Simulation(scene) as sim:
+        here = np.asarray(shifts[0], dtype=np.float64)
+        for shift in shifts:
+            target = np.asarray(shift, dtype=np.float64)
+            moves = max(1, int(np.ceil(np.abs(target - here).max() / 0.2)))
+            for k in range(1, moves + 1):
+                x, y = cell / 2 + here + (target - here) * k / moves
+                sim.particles.set_state(x=[x], y=[y], vx=[0.0], vy=[0.0], omega=[0.0])
+                sim.advance(1)
+            here = target
+            results.append(_run_to_steady(sim, force, tau, tolerance, max_steps, held=True))
+    return results
+
+
+def _run_to_steady(sim, force: float, tau: float, tolerance: float, max_steps: int, held: bool) -> tuple:
+    start, previous = sim.step_count, None
+    while sim.step_count - start < max_steps:
+        sim.advance(1000)
+        if held:
+            sim.particles.set_state(vx=[0.0], vy=[0.0], omega=[0.0])
+        u = float(sim.velocity()[..., 0].mean())
+        if previous is not None and abs(u - previous) < tolerance * abs(u):
+            break
+        previous = u
+    cell = sim.nx
+    reported = float(sim.particles.f_hydro.to_numpy()[0, 0]) / (force * cell * cell)
+    return square_array_drag_measured(sim, force, tau), reported, sim.step_count - start
 
 
 def drag_box_scene(n: int, diameter: float, dp: float, steps: int, drive: str = "pressure", tau: float = 1.0,
@@ -179,3 +240,28 @@ def colliding_discs_scene(n: int = 48, tau: float = 0.8, seed: int = 3, **partic
     scene.add_particles([12.3, 30.6, 24.1], [14.2, 16.7, 36.4], [10.0, 8.0, 9.0], [1.5, 2.0, 1.2],
                         vx=[0.02, -0.02, 0.0], vy=[0.0, 0.005, -0.02], omega=[0.001, 0.0, -0.002], **particle_options)
     return scene
+
+
+def settling_channel_scene(radius: float = 5.0, gap: int = 40, tau: float = 1.0, g: float = 1e-5,
+                           rho_s: float = 2.0, height: int = 121, collision: str = "bgk",
+                           **particle_options) -> Scene:
+    """A disc settling from rest midway between two vertical walls a gap apart, in a closed box
+    (the Faxen case; defaults: a = 5, k = a / (gap/2) = 0.25, Re = U D / nu ~ 0.013)."""
+    scene = Scene("settle", gap + 1, height, tau, walls={face: Wall() for face in Face}, collision=collision)
+    scene.add_particles([gap / 2], [height - 31.0], [2 * radius], [rho_s], gravity=(0.0, -g), **particle_options)
+    return scene
+
+
+def faxen_settling_speed(radius: float, gap: float, tau: float, g: float, rho_s: float) -> float:
+    """U = (rho_s - rho_f) g pi a^2 / (lambda mu), lambda Faxen's (faxen_drag_coefficient), rho_f = 1."""
+    return (rho_s - 1.0) * g * math.pi * radius**2 / (faxen_drag_coefficient(radius, gap / 2) * viscosity(tau))
+
+
+def settling_speeds(sim, settle: int = 6000, samples: int = 4, every: int = 500) -> list:
+    """The settling speeds -v_y of disc 0 after ``settle`` steps, ``samples`` times ``every`` steps."""
+    sim.advance(settle)
+    speeds = []
+    for _ in range(samples):
+        sim.advance(every)
+        speeds.append(-float(sim.particles.vel.to_numpy()[0, 1]))
+    return speeds

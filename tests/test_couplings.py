@@ -16,7 +16,7 @@ import taichi.math as tm
 
 from taichi_lbmdem import equilibrium, runtime, validation
 from taichi_lbmdem.errors import ConfigError
-from taichi_lbmdem.scene import Face, Scene, Wall
+from taichi_lbmdem.scene import Scene
 from taichi_lbmdem.simulation import Simulation
 from taichi_lbmdem.solid_links import cell_overlap, cell_overlap_np, cell_overlap_reference, link_fraction
 
@@ -108,6 +108,7 @@ def test_fluid_and_discs_conserve_momentum_and_mass_together(coupling):
     assert abs(sim.mass() / m0 - 1) < (1e-13 if node_fp() == 64 else 1e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("coupling", COUPLINGS)
 def test_disc_carried_by_a_uniform_stream_moves_with_it(coupling):
     """Reference: Galilean invariance. A neutrally buoyant disc (D = 10, off the nodes) started at
@@ -129,7 +130,8 @@ def test_disc_carried_by_a_uniform_stream_moves_with_it(coupling):
 
 # --------------------------------------------------------------------------------- forces
 @pytest.mark.parametrize("coupling, drive", [
-    ("bounce_back", "pressure"), ("psm", "force"),
+    ("psm", "force"),
+    pytest.param("bounce_back", "pressure", marks=pytest.mark.slow),
     pytest.param("bounce_back", "force", marks=pytest.mark.slow),
     pytest.param("psm", "pressure", marks=pytest.mark.slow),
 ])
@@ -148,56 +150,52 @@ def test_fixed_disc_force_balances_the_drive(coupling, drive):
     assert abs(force[1]) < 1e-4 * dp * n
 
 
-#: Measured F/(mu U) errors against Sangani & Acrivos at c = 0.3, D = 16 (L = 26), tau = 1, three
-#: grain positions (benchmarks/square_array.py draws eight): mean, spread.
-SQUARE_ARRAY_MEASURED = {"inamuro": (0.103, 0.01), "bounce_back": (-0.012, 0.005), "psm": (-0.066, 0.005)}
+#: Measured F/(mu U) errors against Sangani & Acrivos at c = 0.3, D = 16 (L = 26), tau = 1, at
+#: SQUARE_ARRAY_SHIFTS (benchmarks/square_array.py draws eight positions): mean, max - min.
+SQUARE_ARRAY_SHIFTS = [(0.0, 0.0), (0.37, -0.12), (-0.21, 0.44)]
+SQUARE_ARRAY_MEASURED = {"inamuro": (0.068, 0.028), "bounce_back": (-0.020, 0.012), "psm": (-0.065, 0.003)}
 
 
-@pytest.mark.parametrize("coupling", COUPLINGS)
+@pytest.mark.parametrize("coupling", ["bounce_back", pytest.param("psm", marks=pytest.mark.slow),
+                                      pytest.param("inamuro", marks=pytest.mark.slow)])
 def test_dense_square_array_drag_per_coupling(coupling):
     """Reference: Sangani & Acrivos (1982), square array at solid fraction c = 0.3,
     F/(mu U) = 102.9. D = 16 (L = 26), tau = 1, Stokes flow (G = 1e-6), three sub-node grain
-    positions. The staircase of Inamuro's wall layer overestimates the drag by ~10 %; BFL's link
-    fractions put the surface where it is (-1.2 %); PSM's cut cells are too permeable at
-    tau = 1 (-6.6 %). Tolerance: the measured mean (SQUARE_ARRAY_MEASURED) within 1 % absolute
-    and a spread over positions below 1.5x its measured value plus 0.2 %."""
-    c, cell, tau, g = 0.3, 26, 1.0, 1e-6
+    positions (validation.square_array_drags: one Simulation, the grain held and moved). The
+    staircase of Inamuro's wall layer overestimates the drag (+5.6 %, +8.4 %, +6.5 % at the three
+    positions); BFL's link fractions are closer but low (-1.6 %, -2.7 %, -1.8 %); PSM's cut cells
+    are too permeable at tau = 1 (-6.6 %, -6.6 %, -6.3 %). Tolerance: the measured mean
+    (SQUARE_ARRAY_MEASURED) within 0.5 % absolute and the spread below 1.5x its measured value
+    plus 0.2 %."""
+    c, cell = 0.3, 26
     reference = validation.square_array_drag(c)
-    shifts = [(0.0, 0.0), (0.37, -0.12), (-0.21, 0.44)]
-    errors = []
-    for shift in shifts:
-        scene = validation.square_array_scene(c, cell, shift, tau, g, coupling=coupling)
-        with Simulation(scene) as sim:
-            sim.advance(4000)
-            errors.append(validation.square_array_drag_measured(sim, g, tau) / reference - 1)
+    runs = validation.square_array_drags(coupling, c, cell, SQUARE_ARRAY_SHIFTS, tolerance=1e-5)
+    errors = np.array([drag for drag, _, _ in runs]) / reference - 1
+    print(f"{coupling}: errors {np.round(errors, 4)}, reported / balance {[round(r, 6) for _, r, _ in runs]}")
     mean, spread = SQUARE_ARRAY_MEASURED[coupling]
-    print(f"{coupling}: errors {np.round(errors, 4)}")
-    assert np.mean(errors) == pytest.approx(mean, abs=0.01)
-    assert max(errors) - min(errors) < 1.5 * spread + 0.002
+    assert np.mean(errors) == pytest.approx(mean, abs=0.005)
+    assert errors.max() - errors.min() < 1.5 * spread + 0.002
+    if coupling != "inamuro":  # the link and cell forces are the momentum balance itself
+        assert all(r == pytest.approx(1.0, abs=1e-4) for _, r, _ in runs)
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("coupling", COUPLINGS)
+@pytest.mark.parametrize("coupling", NEW_COUPLINGS)
 def test_settling_disc_between_walls_per_coupling(coupling):
     """Reference: Faxen's drag of a disc midway between two walls (validation.faxen_drag_coefficient),
     U = (rho_s - 1) g pi a^2 / (lambda mu). Gap 40, a = 5, tau = 1, g = 1e-5 (Re = 0.013).
-    Measured U / U_Faxen: 0.970 (Inamuro, test_particles), bounce-back and PSM: see
-    SETTLING_MEASURED. Tolerance 3 % of U_Faxen about the measured value and steady to 1 %."""
+    Inamuro's (0.970) is test_particles.test_settling_disc_terminal_velocity_faxen; bounce-back
+    and PSM: SETTLING_MEASURED (both faster than Faxen's: their surfaces drag less than the exact
+    circle's, as in the square arrays). Tolerance 1 % of U_Faxen about the measured value and
+    steady to 1 %."""
     radius, gap, tau, g, rho_s = 5.0, 40, 1.0, 1e-5, 2.0
-    scene = Scene("settle", gap + 1, 121, tau, walls={face: Wall() for face in Face})
-    scene.add_particles([gap / 2], [90.0], [2 * radius], [rho_s], gravity=(0.0, -g), coupling=coupling)
-    sim = Simulation(scene)
-    sim.advance(6000)
-    speeds = []
-    for _ in range(4):
-        sim.advance(500)
-        speeds.append(-float(sim.particles.vel.to_numpy()[0, 1]))
-    nu = (tau - 0.5) / 3
-    faxen = (rho_s - 1.0) * g * math.pi * radius**2 / (validation.faxen_drag_coefficient(radius, gap / 2) * nu)
+    sim = Simulation(validation.settling_channel_scene(radius, gap, tau, g, rho_s, coupling=coupling))
+    speeds = validation.settling_speeds(sim)
+    faxen = validation.faxen_settling_speed(radius, gap, tau, g, rho_s)
     ratio = np.mean(speeds) / faxen
     print(f"{coupling}: U / U_Faxen = {ratio:.4f}")
     assert max(speeds) - min(speeds) < 0.01 * faxen
-    assert ratio == pytest.approx(SETTLING_MEASURED[coupling], abs=0.03)
+    assert ratio == pytest.approx(SETTLING_MEASURED[coupling], abs=0.01)
 
 
-SETTLING_MEASURED = {"inamuro": 0.970, "bounce_back": 1.0, "psm": 1.0}
+SETTLING_MEASURED = {"bounce_back": 1.030, "psm": 1.050}

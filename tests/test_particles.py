@@ -9,12 +9,12 @@ in the default suite; TRT and MRT variants of the longer ones (fixed-disc drag: 
 400 stress points; shear rotation) are slow tests.
 """
 
-import math
 
 import numpy as np
 import pytest
 import taichi as ti
 
+from taichi_lbmdem import validation
 from taichi_lbmdem.collision import CollisionParams
 from taichi_lbmdem.coupling import SurfaceStressConfig
 from taichi_lbmdem.errors import ConfigError
@@ -97,15 +97,6 @@ def test_free_disc_in_shear_rotates_at_half_the_shear_rate(kind):
     np.testing.assert_allclose(sim.particles.pos.to_numpy()[0], [nx / 2, height / 2], atol=1e-6)
 
 
-def faxen_drag_coefficient(radius: float, half_gap: float) -> float:
-    """Faxen (1946) drag F / (mu U) of a cylinder moving midway between two parallel plates at
-    vanishing Reynolds number (as quoted by Ben Richou, Ambari & Naciri, Chem. Eng. Sci. 59,
-    3215 (2004)): 4 pi / (ln(l/a) - 0.9157 + 1.7244 k^2 - 1.7302 k^4 + 2.4056 k^6 - 4.5913 k^8),
-    k = a/l, valid for k < 0.5."""
-    k = radius / half_gap
-    return 4 * math.pi / (math.log(1 / k) - 0.9157 + 1.7244 * k**2 - 1.7302 * k**4 + 2.4056 * k**6 - 4.5913 * k**8)
-
-
 @pytest.mark.parametrize("kind", SLOW_VARIANTS)
 def test_settling_disc_terminal_velocity_faxen(kind):
     """A disc (rho_s = 2) settling midway between two vertical walls in a tall closed box reaches
@@ -114,17 +105,9 @@ def test_settling_disc_terminal_velocity_faxen(kind):
     here (TRT and MRT 0.965: at tau = 1 MRT's defaults are TRT), 0.994 at twice the resolution
     (a = 8, H = 64, BGK): the error is first order in 1/a, from the staircase surface. Tolerance 5 % at a = 5."""
     radius, gap, tau, g, rho_s = 5.0, 40, 1.0, 1e-5, 2.0
-    nx, ny = gap + 1, 121
-    scene = Scene("settle", nx, ny, tau, walls={face: Wall() for face in Face}, collision=kind)
-    scene.add_particles([gap / 2], [90.0], [2 * radius], [rho_s], gravity=(0.0, -g))
-    sim = Simulation(scene)
-    sim.advance(6000)
-    speeds = []
-    for _ in range(4):
-        sim.advance(500)
-        speeds.append(-float(sim.particles.vel.to_numpy()[0, 1]))
-    nu = (tau - 0.5) / 3
-    faxen = (rho_s - 1.0) * g * math.pi * radius**2 / (faxen_drag_coefficient(radius, gap / 2) * nu)
+    sim = Simulation(validation.settling_channel_scene(radius, gap, tau, g, rho_s, collision=kind))
+    speeds = validation.settling_speeds(sim)
+    faxen = validation.faxen_settling_speed(radius, gap, tau, g, rho_s)
     print(f"{kind}: U / U_Faxen = {np.mean(speeds) / faxen:.4f}")
     assert max(speeds) - min(speeds) < 0.01 * faxen  # terminal: steady to 1 %
     assert np.mean(speeds) / faxen == pytest.approx(1.0, abs=0.05)
