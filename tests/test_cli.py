@@ -71,6 +71,17 @@ def test_bad_input_one_line_error(tmp_path, capsys, args, words):
         assert w in lines[0], (w, lines[0])
 
 
+@pytest.mark.parametrize("scene", ["sediment", "porous"])
+def test_unknown_coupling_one_line_error(tmp_path, capsys, scene):
+    """Every scene with discs takes --set coupling=...; an unknown one is refused in one line that
+    names the parameter and the valid values, before anything is written."""
+    code, err = run_cli([str(ROOT / "scenes" / f"{scene}.py"), "--out", str(tmp_path / "r"), "--quiet",
+                         "--set", "coupling=ibm"], capsys)
+    assert code == 2 and not (tmp_path / "r").exists()
+    lines = [line for line in err.strip().splitlines() if not line.startswith("[Taichi]")]
+    assert len(lines) == 1 and "coupling='ibm'" in lines[0] and "inamuro, bounce_back, psm" in lines[0], err
+
+
 def test_unwritable_out(tmp_path, capsys):
     blocker = tmp_path / "file"
     blocker.write_text("not a folder")
