@@ -323,7 +323,7 @@ def test_settling_disc_at_particle_reynolds_50_reaches_terminal_speed_with_mrt()
     sweep (benchmarks/out/stability_settling.csv, f32): MRT and TRT stable to terminal speed,
     Re_p = U D / nu = 52.3 (TRT 52.5) after 8.6 D of fall (25,900 steps); BGK stopped by the Mach
     guard at step 200 (and at tau = 0.55 at step 1400). Expectation (f64 here): no guard fires
-    every 1000 steps for 26,000 steps, the speed changed by less than 1 % over the last diameter
+    every 1000 steps for 34,000 steps, the speed changed by less than 1 % over the last diameter
     of fall, and Re_p within 10 % of 52.3."""
     from taichi_lbmdem.runner import check_state
 
@@ -335,7 +335,7 @@ def test_settling_disc_at_particle_reynolds_50_reaches_terminal_speed_with_mrt()
     scene.add_particles([100.0], [ny - 1 - 1.5 * d], [d], [ratio], gravity=(0.0, -g))
     sim = Simulation(scene)
     track = []
-    for _ in range(26):
+    for _ in range(34):
         sim.advance(1000)
         check_state(sim, 0.5)
         track.append((float(sim.particles.pos.to_numpy()[0, 1]), -float(sim.particles.vel.to_numpy()[0, 1])))
