@@ -23,13 +23,13 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import sys
 from pathlib import Path
 
 import numpy as np
+from records import write_table
 
 ROOT = Path(__file__).resolve().parents[1]
 FORCE = 1e-6
@@ -133,17 +133,8 @@ def main(argv=None) -> int:
                 else:
                     entry.update(status="refused")
                 summary.append(entry)
-    out = ROOT / "benchmarks" / "out"
-    out.mkdir(parents=True, exist_ok=True)
-    fields = []
-    for row in rows:
-        fields += [k for k in row if k not in fields]
-    with open(out / f"{args.name}.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=fields)
-        w.writeheader()
-        w.writerows(rows)
-    (out / f"{args.name}.json").write_text(json.dumps({"tau": args.tau, "fp": args.fp, "positions": args.positions,
-                                                       "summary": summary}, indent=2) + "\n")
+    write_table(ROOT / "benchmarks" / "out" / args.name, rows,
+                {"tau": args.tau, "fp": args.fp, "positions": args.positions, "summary": summary})
     plot(summary, args.tau, args.positions, args.name)
     for s in summary:
         print(s)

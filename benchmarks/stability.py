@@ -48,6 +48,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from records import write_table
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -101,15 +102,7 @@ def run_classified(scene, steps: int) -> dict:
 
 
 def write(name: str, rows: list[dict], meta: dict) -> None:
-    OUT.mkdir(parents=True, exist_ok=True)
-    keys = []
-    for r in rows:
-        keys += [k for k in r if k not in keys]
-    with open(OUT / f"stability_{name}.csv", "w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
-    (OUT / f"stability_{name}.json").write_text(json.dumps({**meta, "rows": rows}, indent=2, default=float))
+    write_table(OUT / f"stability_{name}", rows, {**meta, "rows": rows})
 
 
 STYLE = {
