@@ -15,7 +15,7 @@ import enum
 import taichi as ti
 import taichi.math as tm
 
-from .equilibrium import vec9
+from .equilibrium import equilibrium_polynomial, vec9
 from .lattice import CX, CY, OPP, WEIGHTS, Q
 
 
@@ -37,8 +37,19 @@ class CouplingKind(str, enum.Enum):
     """
 
     INAMURO = "inamuro"
+    INAMURO_EXACT = "inamuro_exact"
     BOUNCE_BACK = "bounce_back"
     PSM = "psm"
+
+    @property
+    def wall_layers(self) -> bool:
+        """Closed by Inamuro wall layers, the force by surface stress."""
+        return self in (CouplingKind.INAMURO, CouplingKind.INAMURO_EXACT)
+
+    @property
+    def exact_surface(self) -> bool:
+        """The wall nodes' velocity target extrapolated to the exact surface (FluidModel.wall_target)."""
+        return self is CouplingKind.INAMURO_EXACT
 
 
 class Face(str, enum.Enum):
@@ -58,13 +69,6 @@ class Wall:
     """
 
     velocity: tuple[float, float] = (0.0, 0.0)
-
-
-@ti.func
-def equilibrium_poly_dir(c: tm.vec2, v: tm.vec2) -> float:
-    """1 + 3 c.v + 9/2 (c.v)^2 - 3/2 v.v for a direction c given as a vector."""
-    cv = c.dot(v)
-    return 1.0 + 3.0 * cv + 4.5 * cv * cv - 1.5 * v.dot(v)
 
 
 @ti.func
@@ -122,7 +126,7 @@ def inamuro_closure(g: vec9, unknown: vec9, u_wall: tm.vec2, g_here: vec9, half_
             lever = WEIGHTS[i] * (c - u_wall)
             cu, ct = c.dot(u_wall), c.dot(tangent)
             r += lever
-            h0 += (1.0 + 3.0 * cu + 4.5 * cu * cu - 1.5 * uu) * lever
+            h0 += equilibrium_polynomial(cu, uu) * lever
             h1 += (3.0 * ct + 9.0 * cu * ct - 3.0 * ut) * lever
             h2 += (4.5 * ct * ct - 1.5) * lever
     s = 0.0
@@ -148,7 +152,7 @@ def inamuro_closure(g: vec9, unknown: vec9, u_wall: tm.vec2, g_here: vec9, half_
         for i in ti.static(range(Q)):
             if unknown[i] > 0:
                 c = tm.vec2(CX[i], CY[i])
-                out[i] = WEIGHTS[i] * (rho_dev + rho_prime * (equilibrium_poly_dir(c, v) - 1.0))
+                out[i] = WEIGHTS[i] * (rho_dev + rho_prime * (equilibrium_polynomial(c.dot(v), v.dot(v)) - 1.0))
     else:
         rho_est = 1.0 + g_here.sum()
         for i in ti.static(range(Q)):

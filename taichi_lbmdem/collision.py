@@ -34,7 +34,7 @@ import numpy as np
 import taichi as ti
 import taichi.math as tm
 
-from .equilibrium import vec9
+from .equilibrium import equilibrium_even, equilibrium_odd, vec9
 from .errors import ConfigError
 from .lattice import CX, CY, OPP, WEIGHTS, C, Q
 
@@ -150,14 +150,14 @@ class BGK:
         which LLVM turns into SIMD instructions. Returns the nine outputs, rho - 1, u_x, u_y."""
         g = [g0, g1, g2, g3, g4, g5, g6, g7, g8]
         drho, rho, ux, uy = node_velocity(g0, g1, g2, g3, g4, g5, g6, g7, g8, force, self.with_force)
-        usq = 1.5 * (ux * ux + uy * uy)
+        usq = ux * ux + uy * uy
         omega = ti.static(self.omega)
         out = [g0, g1, g2, g3, g4, g5, g6, g7, g8]
         for i in ti.static(range(Q)):
             cu = 0.0 * ux
             if ti.static(CX[i] != 0 or CY[i] != 0):
                 cu = CX[i] * ux + CY[i] * uy
-            geq = WEIGHTS[i] * (drho + rho * (3.0 * cu + 4.5 * cu * cu - usq))
+            geq = WEIGHTS[i] * (drho + rho * (equilibrium_odd(cu) + equilibrium_even(cu, usq)))
             out[i] = g[i] + omega * (geq - g[i])
             if ti.static(self.with_force):  # Guo, Zheng & Shi (2002) source term
                 ex = 3.0 * (CX[i] - ux) + 9.0 * cu * CX[i]
@@ -209,22 +209,22 @@ class TRT(BGK):
         """Elementwise on scalars or lane vectors, as :meth:`BGK.collide_lanes`."""
         g = [g0, g1, g2, g3, g4, g5, g6, g7, g8]
         drho, rho, ux, uy = node_velocity(g0, g1, g2, g3, g4, g5, g6, g7, g8, force, self.with_force)
-        usq = 1.5 * (ux * ux + uy * uy)
+        usq = ux * ux + uy * uy
         wp, wm = ti.static(self.omega, self.omega_odd)
         out = [g0, g1, g2, g3, g4, g5, g6, g7, g8]
         uf = 0.0 * ux
         if ti.static(self.with_force):
             uf = ux * force[0] + uy * force[1]
         # the rest population is even
-        out[0] = g0 + wp * (WEIGHTS[0] * (drho - rho * usq) - g0)
+        out[0] = g0 + wp * (WEIGHTS[0] * (drho + rho * equilibrium_even(0.0, usq)) - g0)
         if ti.static(self.with_force):
             out[0] -= (1.0 - 0.5 * wp) * WEIGHTS[0] * 3.0 * uf
         for p in ti.static(range(len(PAIRS))):
             i, o = ti.static(PAIRS[p])
             w = ti.static(WEIGHTS[i])
             cu = CX[i] * ux + CY[i] * uy
-            even = wp * (w * (drho + rho * (4.5 * cu * cu - usq)) - 0.5 * (g[i] + g[o]))
-            odd = wm * (w * rho * 3.0 * cu - 0.5 * (g[i] - g[o]))
+            even = wp * (w * (drho + rho * equilibrium_even(cu, usq)) - 0.5 * (g[i] + g[o]))
+            odd = wm * (w * rho * equilibrium_odd(cu) - 0.5 * (g[i] - g[o]))
             if ti.static(self.with_force):
                 cf = CX[i] * force[0] + CY[i] * force[1]
                 even += (1.0 - 0.5 * wp) * w * (9.0 * cu * cf - 3.0 * uf)

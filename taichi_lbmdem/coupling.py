@@ -64,7 +64,8 @@ WALL_LAYER_OFFSET = 0.5
 
 #: How far beyond R a disc covers nodes, per coupling: Inamuro's wall layer straddles the surface;
 #: bounce-back's solid nodes lie inside the exact circle; PSM covers none (its cells carry fractions).
-COVER_OFFSET = {CouplingKind.INAMURO: WALL_LAYER_OFFSET, CouplingKind.BOUNCE_BACK: 0.0, CouplingKind.PSM: None}
+COVER_OFFSET = {CouplingKind.INAMURO: WALL_LAYER_OFFSET, CouplingKind.INAMURO_EXACT: WALL_LAYER_OFFSET,
+                CouplingKind.BOUNCE_BACK: 0.0, CouplingKind.PSM: None}
 
 
 @dataclasses.dataclass
@@ -124,7 +125,7 @@ class Coupling:
         self.fluid = fluid
         self.particles = particles
         self.kind = CouplingKind(kind)
-        self.wall_layers = self.kind is CouplingKind.INAMURO
+        self.wall_layers = self.kind.wall_layers
         self.links = self.kind is CouplingKind.BOUNCE_BACK
         self.cells = self.kind is CouplingKind.PSM
         self.holds_fluid = not self.cells  # covered nodes: PSM has none
@@ -603,7 +604,7 @@ class LinkForces:
 def make_force_scheme(geometry, config, kind: CouplingKind = CouplingKind.INAMURO):
     """The force scheme of a coupling: surface stress for Inamuro (configured by a
     SurfaceStressConfig), the booked link forces for bounce-back and PSM."""
-    if kind is not CouplingKind.INAMURO:
+    if not kind.wall_layers:
         return LinkForces(geometry, kind)
     if isinstance(config, SurfaceStressConfig):
         return SurfaceStress(geometry, config)

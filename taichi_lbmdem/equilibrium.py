@@ -33,21 +33,36 @@ def momentum(g: vec9) -> tm.vec2:
 
 
 @ti.func
-def equilibrium_polynomial(i: ti.template(), u: tm.vec2, usq: float) -> float:
-    """1 + 3 c_i.u + 9/2 (c_i.u)^2 - 3/2 u.u (docs/method.md eq. 2 without w_i rho)."""
-    cu = CX[i] * u[0] + CY[i] * u[1]
-    return 1.0 + 3.0 * cu + 4.5 * cu * cu - 1.5 * usq
+def equilibrium_odd(cu):
+    """The part of P_i odd in c_i: 3 c_i.u (c_i.u given; scalars or lane vectors)."""
+    return 3.0 * cu
+
+
+@ti.func
+def equilibrium_even(cu, usq):
+    """The velocity part of P_i even in c_i: 9/2 (c_i.u)^2 - 3/2 u.u (usq = u.u)."""
+    return 4.5 * cu * cu - 1.5 * usq
+
+
+@ti.func
+def equilibrium_polynomial(cu, usq):
+    """P_i = 1 + 3 c_i.u + 9/2 (c_i.u)^2 - 3/2 u.u, so that f_i^eq = w_i rho P_i (docs/method.md
+    eq. 2). The one home of the D2Q9 equilibrium: the collision operators, the wall closures,
+    refills and mass returns all build on it (and on its parts :func:`equilibrium_odd`,
+    :func:`equilibrium_even`); ``lattice.equilibrium_numpy`` is its host-side twin for initial
+    states, checked against it in tests/test_lattice.py."""
+    return 1.0 + equilibrium_odd(cu) + equilibrium_even(cu, usq)
 
 
 @ti.func
 def equilibrium_deviation(drho: float, u: tm.vec2) -> vec9:
-    """f_i^eq(rho, u) - w_i, written so that no O(1) term is rounded away in f32."""
+    """f_i^eq(rho, u) - w_i = w_i [drho + rho (P_i - 1)], written so that no O(1) term is rounded away in f32."""
     rho = 1.0 + drho
     usq = u.dot(u)
     geq = vec9(0.0)
     for i in ti.static(range(Q)):
         cu = CX[i] * u[0] + CY[i] * u[1]
-        geq[i] = WEIGHTS[i] * (drho + rho * (3.0 * cu + 4.5 * cu * cu - 1.5 * usq))
+        geq[i] = WEIGHTS[i] * (drho + rho * (equilibrium_odd(cu) + equilibrium_even(cu, usq)))
     return geq
 
 

@@ -23,10 +23,10 @@ from . import runtime
 from .boundary import CouplingKind, Face, NodeType, cross2, inamuro_closure
 from .collision import CollisionKind, CollisionParams, collision_kind, make_collision
 from .domain import Domain
-from .equilibrium import density_deviation, equilibrium_deviation, momentum, second_moment, vec9
+from .equilibrium import density_deviation, equilibrium_deviation, equilibrium_polynomial, momentum, second_moment, vec9
 from .errors import ConfigError
 from .lattice import CX, CY, OPP, WEIGHTS, Q, equilibrium_numpy
-from .solid_links import bfl_population, link_fraction, psm_weight
+from .solid_links import SURFACE_PROBE, bfl_population, link_fraction, psm_weight, surface_target_velocity
 
 
 @dataclasses.dataclass
@@ -317,6 +317,7 @@ class FluidModel:
         self.coupling_kind = CouplingKind(coupling)
         self.links = self.coupling_kind is CouplingKind.BOUNCE_BACK
         self.psm = self.coupling_kind is CouplingKind.PSM
+        self.exact_surface = self.coupling_kind.exact_surface and self.discs is not None
         self.record_moments = self.moving_solids if record_moments is None else bool(record_moments)
 
         mask = np.zeros((self.nx, self.ny), dtype=bool)
@@ -612,6 +613,9 @@ class FluidModel:
                 if ti.static(self.moving_solids):
                     if self.moving_wall_node(x, y):
                         u_wall = self.solids.velocity_at(self.owner[x, y], tm.vec2(x, y))
+                if ti.static(self.exact_surface):
+                    if self.owner[x, y] >= 0:  # a disc's or a fixed grain's wall node
+                        u_wall = self.wall_target(f, b_in, x, y, self.owner[x, y])
         if unknown.sum() > 0:
             g_here = vec9(0.0)
             for i in ti.static(range(Q)):
@@ -630,6 +634,57 @@ class FluidModel:
             g = closed
         out, drho_node, u = self.collision.collide(g, tm.vec2(self.force))
         self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
+
+    @ti.func
+    def wall_target(self, f: ti.template(), b_in: int, x: int, y: int, p: int) -> tm.vec2:
+        """The geometry-aware Inamuro wall: the velocity wall node (x, y) of disc p is closed at,
+        so that the no-slip point lies on the disc's exact surface, not on the node.
+
+        The node lies at signed distance s = |x - x_p| - R from the surface; the fluid's velocity
+        is sampled at SURFACE_PROBE outside the surface along the normal (bilinear, from the
+        post-collision populations of the last step, which this step only reads, so the result
+        does not depend on the order nodes are updated in), and the linear profile through the
+        surface's rigid velocity and that sample is evaluated at s
+        (solid_links.surface_target_velocity). Where the probe's stencil holds no fluid (another
+        solid in the way), the node falls back to the rigid velocity at its surface point."""
+        offset = self.domain.min_image(tm.vec2(x, y) - self.discs.pos[p])
+        normal = offset.normalized(1e-12)
+        depth = offset.norm() - self.discs.radius[p]
+        surface = tm.vec2(x, y) - depth * normal
+        u_wall = self.discs.velocity_at(p, surface)
+        u_probe, found = self.probe_velocity(f, b_in, surface + ti.static(SURFACE_PROBE) * normal)
+        target = u_wall
+        if found:
+            target = surface_target_velocity(u_wall, u_probe, depth, ti.static(SURFACE_PROBE))
+        return target
+
+    @ti.func
+    def probe_velocity(self, f: ti.template(), b_in: int, point: tm.vec2):
+        """The fluid velocity at a point, bilinear over the non-solid nodes of its stencil (their
+        weights renormalised), from buffer b_in's post-collision populations: u = (j* - F/2)/rho
+        (Guo forcing). Returns (u, found), found False when solids hold over half the weight."""
+        x0 = int(ti.floor(point[0]))
+        y0 = int(ti.floor(point[1]))
+        tx = point[0] - x0
+        ty = point[1] - y0
+        u = tm.vec2(0.0)
+        weight = 0.0
+        for corner in ti.static(range(4)):
+            ox, oy = ti.static(corner % 2, corner // 2)
+            sx, sy, inside, periods = self.domain.wrap_node(x0 + ox, y0 + oy)
+            if inside:
+                if self.node_type[sx, sy] != NodeType.SOLID:
+                    w = (tx if ox else 1.0 - tx) * (ty if oy else 1.0 - ty)
+                    g = vec9(0.0)
+                    for i in ti.static(range(Q)):
+                        g[i] = self.get(f, b_in, i, sx, sy)
+                    rho = 1.0 + g.sum()
+                    if ti.static(self.with_pressure_jump):
+                        rho += self.domain.density_jump(periods, self.delta_rho[None])
+                    u += w * (momentum(g) - 0.5 * tm.vec2(self.force)) / rho
+                    weight += w
+        found = weight >= 0.5
+        return u / ti.max(weight, 1e-12), found
 
     @ti.func
     def bounce_back_links(self, f: ti.template(), b_in: int, x: int, y: int, g: vec9, unknown: vec9, g_here: vec9):
@@ -788,7 +843,7 @@ class FluidModel:
         usq = u_wall.dot(u_wall)
         for i in ti.static(range(Q)):
             cu = CX[i] * u_wall[0] + CY[i] * u_wall[1]
-            self.put(f, b, i, x, y, self.get(f, b, i, x, y) - mass * WEIGHTS[i] * (1.0 + 3.0 * cu + 4.5 * cu * cu - 1.5 * usq))
+            self.put(f, b, i, x, y, self.get(f, b, i, x, y) - mass * WEIGHTS[i] * equilibrium_polynomial(cu, usq))
 
     @ti.func
     def clear_wall_mass(self):

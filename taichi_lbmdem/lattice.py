@@ -34,7 +34,9 @@ OPP = tuple(int(v) for v in OPPOSITE)
 
 
 def equilibrium_numpy(rho: np.ndarray, ux: np.ndarray, uy: np.ndarray) -> np.ndarray:
-    """Reference f_i^eq = w_i rho [1 + 3 c.u + 9/2 (c.u)^2 - 3/2 u.u], shape (9, ...)."""
+    """Reference f_i^eq = w_i rho [1 + 3 c.u + 9/2 (c.u)^2 - 3/2 u.u], shape (9, ...): the host-side
+    twin of equilibrium.equilibrium_polynomial (initial states, tests), checked against it in
+    tests/test_lattice.py."""
     cu = C[:, 0].reshape((Q,) + (1,) * np.ndim(ux)) * ux + C[:, 1].reshape((Q,) + (1,) * np.ndim(uy)) * uy
     usq = ux * ux + uy * uy
     wr = W.reshape((Q,) + (1,) * np.ndim(rho))

@@ -80,7 +80,7 @@ class Simulation:
         capacity = (int(sum(np.pi * (r + 1.5) ** 2 for r in mobile_radii)) + 16 if kind is CouplingKind.PSM
                     else surface_capacity(mobile_radii + 1.0))
         self.model = FluidModel(scene.fluid, solids=self.particles if len(mobile) else None, discs=self.particles,
-                                coupling=kind, record_moments=len(measured) > 0 and kind is CouplingKind.INAMURO,
+                                coupling=kind, record_moments=len(measured) > 0 and kind.wall_layers,
                                 surface_capacity=capacity, **static)
         if len(measured):
             self.coupling = Coupling(self.model, self.particles, mobile, measured, spec.stress or SurfaceStressConfig(),

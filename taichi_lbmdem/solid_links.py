@@ -8,6 +8,8 @@ Populations are deviations g = f - w (taichi_lbmdem/equilibrium.py); lattice uni
 - :func:`cell_overlap`: the fraction of a node's unit cell that a disc covers (exact).
 - :func:`psm_weight`: the partially saturated method's weighting of Noble & Torczynski (Int. J.
   Mod. Phys. C 9, 1189, 1998).
+- :func:`surface_target_velocity`: the velocity an Inamuro wall node off the exact surface must
+  carry for the no-slip point to sit on the surface.
 """
 
 import taichi as ti
@@ -25,6 +27,27 @@ def link_fraction(offset: tm.vec2, c: tm.vec2, radius: float) -> float:
     disc = ti.max(b * b - a * k, 0.0)
     q = (-b - ti.sqrt(disc)) / a
     return ti.min(ti.max(q, 1e-6), 1.0)
+
+
+#: Where the geometry-aware Inamuro wall samples the fluid: this far outside the exact surface
+#: along its normal [lattice units]. The wall nodes lie between about R - 0.91 and R + 0.5 (the
+#: covered nodes' outer layer), so the extrapolation factor depth / reach stays within
+#: [-0.91, 0.5]: the target never amplifies the sampled velocity difference. The probe's
+#: bilinear stencil (within sqrt(2) of it) reaches depth -0.41: fluid and wall nodes (a held
+#: interior node, below about -0.42, is left out by FluidModel.probe_velocity). A probe at 1.5
+#: gave a 0.2 % larger dense-array error (README, "Couplings").
+SURFACE_PROBE = 1.0
+
+
+@ti.func
+def surface_target_velocity(u_wall: tm.vec2, u_probe: tm.vec2, depth: float, reach: float) -> tm.vec2:
+    """The velocity at signed distance ``depth`` outside a wall (negative inside) of the linear
+    profile through the wall's velocity u_wall at the surface and the fluid's u_probe at distance
+    ``reach`` along the normal: u_wall + (u_probe - u_wall) depth / reach. An Inamuro wall node
+    closed at this velocity puts the no-slip point on the exact surface to the profile's order
+    (second: the error is the profile's curvature times depth (depth - reach)), instead of on
+    the node (the staircase)."""
+    return u_wall + (u_probe - u_wall) * (depth / reach)
 
 
 @ti.func

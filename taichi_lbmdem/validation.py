@@ -8,6 +8,7 @@ import math
 
 import numpy as np
 
+from .boundary import CouplingKind
 from .scene import Face, Scene, Wall
 
 
@@ -167,7 +168,7 @@ def square_array_drags(coupling: str, c: float, cell: int, shifts, tau: float = 
     from .coupling import SurfaceStressConfig
     from .simulation import Simulation
 
-    stress = SurfaceStressConfig(points=400) if coupling == "inamuro" else None
+    stress = SurfaceStressConfig(points=400) if CouplingKind(coupling).wall_layers else None
     if not held:
         results = []
         for shift in shifts:

@@ -20,7 +20,7 @@ from taichi_lbmdem.scene import Scene
 from taichi_lbmdem.simulation import Simulation
 from taichi_lbmdem.solid_links import cell_overlap, cell_overlap_np, cell_overlap_reference, link_fraction
 
-COUPLINGS = ["inamuro", "bounce_back", "psm"]
+COUPLINGS = ["inamuro", "inamuro_exact", "bounce_back", "psm"]
 NEW_COUPLINGS = ["bounce_back", "psm"]
 
 
@@ -78,7 +78,7 @@ def test_taichi_and_numpy_overlap_and_link_fraction_agree():
 
 def test_unknown_coupling_is_refused_in_one_line():
     scene = Scene("s", 20, 20, 0.8)
-    with pytest.raises(ConfigError, match="coupling='ibm' is unknown; use one of: inamuro, bounce_back, psm"):
+    with pytest.raises(ConfigError, match="coupling='ibm' is unknown; use one of: inamuro, inamuro_exact, bounce_back, psm"):
         scene.add_particles([10.0], [10.0], [6.0], [1.0], coupling="ibm")
 
 
@@ -153,17 +153,20 @@ def test_fixed_disc_force_balances_the_drive(coupling, drive):
 #: Measured F/(mu U) errors against Sangani & Acrivos at c = 0.3, D = 16 (L = 26), tau = 1, at
 #: SQUARE_ARRAY_SHIFTS (benchmarks/square_array.py draws eight positions): mean, max - min.
 SQUARE_ARRAY_SHIFTS = [(0.0, 0.0), (0.37, -0.12), (-0.21, 0.44)]
-SQUARE_ARRAY_MEASURED = {"inamuro": (0.068, 0.028), "bounce_back": (-0.020, 0.012), "psm": (-0.065, 0.003)}
+SQUARE_ARRAY_MEASURED = {"inamuro": (0.068, 0.028), "inamuro_exact": (0.028, 0.005), "bounce_back": (-0.020, 0.012),
+                         "psm": (-0.065, 0.003)}
 
 
-@pytest.mark.parametrize("coupling", ["bounce_back", pytest.param("psm", marks=pytest.mark.slow),
+@pytest.mark.parametrize("coupling", ["bounce_back", "inamuro_exact", pytest.param("psm", marks=pytest.mark.slow),
                                       pytest.param("inamuro", marks=pytest.mark.slow)])
 def test_dense_square_array_drag_per_coupling(coupling):
     """Reference: Sangani & Acrivos (1982), square array at solid fraction c = 0.3,
     F/(mu U) = 102.9. D = 16 (L = 26), tau = 1, Stokes flow (G = 1e-6), three sub-node grain
     positions (validation.square_array_drags: one Simulation, the grain held and moved). The
     staircase of Inamuro's wall layer overestimates the drag (+5.6 %, +8.4 %, +6.5 % at the three
-    positions); BFL's link fractions are closer but low (-1.6 %, -2.7 %, -1.8 %); PSM's cut cells
+    positions); closing the same wall nodes at the velocity extrapolated to the exact surface
+    (inamuro_exact) leaves +3.0 %, +2.7 %, +2.6 % (it halves at D = 32: +0.6 %, +0.9 %, benchmarks/square_array.py,
+    and its stress force is 0.991-0.995 of the balance); BFL's link fractions are closer but low (-1.6 %, -2.7 %, -1.8 %); PSM's cut cells
     are too permeable at tau = 1 (-6.6 %, -6.6 %, -6.3 %). Tolerance: the measured mean
     (SQUARE_ARRAY_MEASURED) within 0.5 % absolute and the spread below 1.5x its measured value
     plus 0.2 %."""
