@@ -165,7 +165,7 @@ def test_dense_square_array_drag_per_coupling(coupling):
     positions (validation.square_array_drags: one Simulation, the grain held and moved). The
     staircase of Inamuro's wall layer overestimates the drag (+5.6 %, +8.4 %, +6.5 % at the three
     positions); closing the same wall nodes at the velocity extrapolated to the exact surface
-    (inamuro_exact) leaves +3.0 %, +2.7 %, +2.6 % (it halves at D = 32: +0.6 %, +0.9 %, benchmarks/square_array.py,
+    (inamuro_exact) leaves +3.0 %, +2.7 %, +2.6 % (3.3x less at D = 32: +0.6 %, +0.9 %, benchmarks/square_array.py,
     and its stress force is 0.991-0.995 of the balance); BFL's link fractions are closer but low (-1.6 %, -2.7 %, -1.8 %); PSM's cut cells
     are too permeable at tau = 1 (-6.6 %, -6.6 %, -6.3 %). Tolerance: the measured mean
     (SQUARE_ARRAY_MEASURED) within 0.5 % absolute and the spread below 1.5x its measured value
