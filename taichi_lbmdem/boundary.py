@@ -16,6 +16,7 @@ import taichi as ti
 import taichi.math as tm
 
 from .equilibrium import equilibrium_polynomial, vec9
+from .errors import ConfigError
 from .lattice import CX, CY, OPP, WEIGHTS, Q
 
 
@@ -59,16 +60,37 @@ class Face(str, enum.Enum):
     TOP = "top"
 
 
+class WallProfile(str, enum.Enum):
+    """How a face wall's velocity varies along the face: UNIFORM (the same at every node) or
+    PARABOLIC (Poiseuille's, velocity x 4 s (L - s) / L^2 at a node s nodes from the face's first
+    node, L + 1 nodes in all: zero at the two perpendicular walls, the given velocity midway;
+    an inflow or outflow of a channel)."""
+
+    UNIFORM = "uniform"
+    PARABOLIC = "parabolic"
+
+
 @dataclasses.dataclass(frozen=True)
 class Wall:
     """An Inamuro non-slip wall on a domain face, located on the face's row of nodes.
 
     velocity: (u_x, u_y) of the wall [lattice units, dx/dt]. A tangential component moves the
     wall along itself (a lid, a shear cell); a normal one models a wall that moves through the
-    fluid in the Inamuro sense (the node velocity is prescribed, the geometry does not move).
+    fluid in the Inamuro sense (the node velocity is prescribed, the geometry does not move): an
+    inflow or outflow.
+    profile: :class:`WallProfile` of the velocity along the face (a parabolic one needs the two
+    perpendicular faces to be walls).
     """
 
     velocity: tuple[float, float] = (0.0, 0.0)
+    profile: WallProfile = WallProfile.UNIFORM
+
+    def __post_init__(self):
+        try:
+            object.__setattr__(self, "profile", WallProfile(self.profile))
+        except ValueError:
+            raise ConfigError(f"wall profile={self.profile!r} is unknown; use one of: "
+                              f"{', '.join(k.value for k in WallProfile)}") from None
 
 
 @ti.func

@@ -25,7 +25,7 @@ import numpy as np
 import taichi as ti
 import taichi.math as tm
 
-from .boundary import Face, Wall
+from .boundary import Face, Wall, WallProfile
 from .errors import ConfigError
 
 
@@ -70,6 +70,11 @@ class Domain:
                 missing = b if a in self.walls else a
                 raise ConfigError(f"walls: faces {a.value} and {b.value} must both be walls or both periodic; "
                                   f"add or remove {missing.value}")
+        for face, wall in self.walls.items():
+            across = (Face.BOTTOM, Face.TOP) if face in (Face.LEFT, Face.RIGHT) else (Face.LEFT, Face.RIGHT)
+            if wall.profile is WallProfile.PARABOLIC and not all(f in self.walls for f in across):
+                raise ConfigError(f"walls: the parabolic profile on {face.value} needs walls on {across[0].value} "
+                                  f"and {across[1].value} (where it vanishes); add them or use profile='uniform'")
         self.nx, self.ny = int(self.nx), int(self.ny)
         self.pressure_drop = float(self.pressure_drop)
         self.body_force = tuple(float(v) for v in self.body_force)
@@ -109,8 +114,31 @@ class Domain:
         return any(g != 0.0 for g in self.body_force)
 
     def wall_velocity(self, face: Face) -> tuple[float, float]:
+        """The face wall's velocity (its peak, midway along the face, under a parabolic profile)."""
         wall = self.walls.get(face)
         return tuple(float(v) for v in wall.velocity) if wall is not None else (0.0, 0.0)
+
+    def inflow(self, face: Face) -> float:
+        """The volume flux a face wall prescribes into the box [nodes per step]: its normal
+        velocity, inward positive, summed over the face's nodes with its profile."""
+        wall = self.walls.get(face)
+        if wall is None:
+            return 0.0
+        along_x = face in (Face.BOTTOM, Face.TOP)
+        span = (self.nx if along_x else self.ny) - 1
+        s = np.arange(span + 1, dtype=np.float64)
+        shape = 4.0 * s * (span - s) / span**2 if wall.profile is WallProfile.PARABOLIC else np.ones_like(s)
+        inward = {Face.LEFT: (0, 1.0), Face.RIGHT: (0, -1.0), Face.BOTTOM: (1, 1.0), Face.TOP: (1, -1.0)}[face]
+        return float(inward[1] * wall.velocity[inward[0]] * shape.sum())
+
+    def flux_balanced(self) -> bool:
+        """Whether the face walls' prescribed fluxes cancel (to round-off): the box's mass is then conserved."""
+        fluxes = [self.inflow(face) for face in self.walls]
+        return abs(sum(fluxes)) <= 1e-12 * max(sum(abs(q) for q in fluxes), 1e-300)
+
+    def wall_profile(self, face: Face) -> WallProfile:
+        wall = self.walls.get(face)
+        return wall.profile if wall is not None else WallProfile.UNIFORM
 
     # ------------------------------------------------------------------ NumPy
     def min_image_np(self, dx, dy):

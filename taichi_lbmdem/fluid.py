@@ -20,7 +20,7 @@ import taichi as ti
 import taichi.math as tm
 
 from . import runtime
-from .boundary import CouplingKind, Face, NodeType, cross2, inamuro_closure
+from .boundary import CouplingKind, Face, NodeType, WallProfile, cross2, inamuro_closure
 from .collision import CollisionKind, CollisionParams, collision_kind, make_collision
 from .domain import Domain
 from .equilibrium import density_deviation, equilibrium_deviation, equilibrium_polynomial, momentum, second_moment, vec9
@@ -307,10 +307,18 @@ class FluidModel:
         self.delta_rho = ti.field(float, shape=())
         self.delta_rho[None] = 3.0 * self.domain.pressure_drop  # p = rho/3
         self.face_velocity = {face: self.domain.wall_velocity(face) for face in Face}
-        # A face wall moving along its normal is a source or sink of fluid (an inflow): its nodes
-        # are exempt from the mass-conserving correction of the closure (update_node).
+        # per face: the span L of a parabolic profile (nodes 0..L along the face), 0 for a uniform one
+        self.profile_span = {face: (self.ny - 1 if face in (Face.LEFT, Face.RIGHT) else self.nx - 1)
+                             if self.domain.wall_profile(face) is WallProfile.PARABOLIC else 0 for face in Face}
+        # A face wall moving along its normal is a source or sink of fluid (an inflow, an outflow).
+        # Where the faces' prescribed fluxes do not cancel, their nodes are exempt from the
+        # closure's mass correction (update_node): the box's mass must change. Where they cancel
+        # (a channel's inflow and outflow), the correction holds the mass, as the balance requires;
+        # without it the closure's small flux errors accumulate in the density.
         normal_axis = {Face.LEFT: 0, Face.RIGHT: 0, Face.BOTTOM: 1, Face.TOP: 1}
         exempt = {face for face in self.domain.walls if self.face_velocity[face][normal_axis[face]] != 0.0}
+        if exempt and self.domain.flux_balanced():
+            exempt = set()
         self.solids = solids
         self.moving_solids = solids is not None
         self.discs = discs if discs is not None else solids
@@ -534,19 +542,28 @@ class FluidModel:
         u = tm.vec2(0.0)
         if ti.static(not self.periodic_x):
             if x == 0:
-                u = tm.vec2(self.face_velocity[Face.LEFT])
+                u = tm.vec2(self.face_velocity[Face.LEFT]) * self.profile_factor(Face.LEFT, y)
             elif x == self.nx - 1:
-                u = tm.vec2(self.face_velocity[Face.RIGHT])
+                u = tm.vec2(self.face_velocity[Face.RIGHT]) * self.profile_factor(Face.RIGHT, y)
         if ti.static(not self.periodic_y):
             on_side = False
             if ti.static(not self.periodic_x):
                 on_side = x == 0 or x == self.nx - 1
             if not on_side:
                 if y == 0:
-                    u = tm.vec2(self.face_velocity[Face.BOTTOM])
+                    u = tm.vec2(self.face_velocity[Face.BOTTOM]) * self.profile_factor(Face.BOTTOM, x)
                 elif y == self.ny - 1:
-                    u = tm.vec2(self.face_velocity[Face.TOP])
+                    u = tm.vec2(self.face_velocity[Face.TOP]) * self.profile_factor(Face.TOP, x)
         return u
+
+    @ti.func
+    def profile_factor(self, face: ti.template(), s: int) -> float:
+        """The face wall's velocity at node s along it over its peak (boundary.WallProfile)."""
+        factor = 1.0
+        if ti.static(self.profile_span[face] > 0):
+            span = ti.static(float(self.profile_span[face]))
+            factor = 4.0 * s * (span - s) / (span * span)
+        return factor
 
     @ti.func
     def pull_node(self, f: ti.template(), b_in: int, x: int, y: int):

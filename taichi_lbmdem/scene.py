@@ -34,12 +34,12 @@ from collections.abc import Callable
 
 import numpy as np
 
-from .boundary import CouplingKind, Face, Wall
+from .boundary import CouplingKind, Face, Wall, WallProfile
 from .collision import CollisionKind, CollisionParams, collision_kind
 from .errors import ConfigError
 from .fluid import FluidConfig
 
-__all__ = ["CollisionKind", "CollisionParams", "CouplingKind", "Face", "Scene", "Wall"]
+__all__ = ["CollisionKind", "CollisionParams", "CouplingKind", "Face", "Scene", "Wall", "WallProfile"]
 
 @dataclasses.dataclass
 class ParticleSpec:

@@ -9,7 +9,7 @@ import math
 import numpy as np
 
 from .boundary import CouplingKind
-from .scene import Face, Scene, Wall
+from .scene import Face, Scene, Wall, WallProfile
 
 
 def viscosity(tau: float) -> float:
@@ -266,3 +266,50 @@ def settling_speeds(sim, settle: int = 6000, samples: int = 4, every: int = 500)
         sim.advance(every)
         speeds.append(-float(sim.particles.vel.to_numpy()[0, 1]))
     return speeds
+
+
+#: Schafer & Turek (1996), benchmark 2D-1: steady flow (Re = U_mean D / nu = 20) past a cylinder
+#: in a channel, H = 4.1 D high and 22 D long, the centre 2 D from the inflow and from the bottom
+#: wall (0.05 D below the mid-line), a Poiseuille inflow of mean U_mean (peak 1.5 U_mean); the
+#: intervals the participating codes' reference solutions fell in, for the drag and lift
+#: coefficients C = 2 F / (rho U_mean^2 D).
+SCHAFER_TUREK_2D1 = {"drag": (5.57, 5.59), "lift": (0.0104, 0.0110)}
+
+
+def schafer_turek_scene(diameter: int = 20, u_mean: float = 0.05, reynolds: float = 20.0, collision: str = "bgk",
+                        **particle_options) -> Scene:
+    """Schafer & Turek's 2D-1 channel in lattice units (walls on the node rows y = 0 and 4.1 D,
+    the inflow face x = 0, the cylinder a fixed grain whose force is measured). The outflow face
+    22 D downstream carries the same Poiseuille profile as the inflow (the benchmark's outflow is
+    stress-free; 20 D behind the cylinder the Re = 20 wake has recovered the Poiseuille flow, and
+    the two profiles carry the same discrete flux, so the box conserves mass). tau from
+    nu = U_mean D / Re; the fluid starts in the Poiseuille flow."""
+    height = round(4.1 * diameter)
+    length = 22 * diameter
+    tau = 3.0 * u_mean * diameter / reynolds + 0.5
+    u_peak = 1.5 * u_mean
+    profile = 4.0 * np.arange(height + 1) * (height - np.arange(height + 1)) / height**2
+    inflow = Wall(velocity=(u_peak, 0.0), profile=WallProfile.PARABOLIC)
+    walls = {Face.LEFT: inflow, Face.RIGHT: inflow, Face.BOTTOM: Wall(), Face.TOP: Wall()}
+    scene = Scene("schafer_turek", length + 1, height + 1, tau, walls=walls, collision=collision)
+    u = np.zeros((length + 1, height + 1, 2))
+    u[..., 0] = u_peak * profile[None, :]
+    scene.set_initial(1.0, u)
+    scene.add_particles([2.0 * diameter], [2.0 * diameter], [float(diameter)], [1.0], fixed=[True], fixed_forces=True,
+                        **particle_options)
+    return scene
+
+
+def schafer_turek_coefficients(sim, u_mean: float, diameter: float, tolerance: float = 1e-5,
+                               every: int = 1000, max_steps: int = 200000) -> tuple:
+    """Run a schafer_turek_scene until its drag coefficient changes by less than ``tolerance``
+    relative over ``every`` steps: (C_D, C_L, steps)."""
+    scale = 2.0 / (u_mean**2 * diameter)
+    previous = None
+    while sim.step_count < max_steps:
+        sim.advance(every)
+        drag, lift = (float(v) * scale for v in sim.particles.f_hydro.to_numpy()[0])
+        if previous is not None and abs(drag / previous - 1.0) < tolerance:
+            break
+        previous = drag
+    return drag, lift, sim.step_count
