@@ -301,15 +301,18 @@ def schafer_turek_scene(diameter: int = 20, u_mean: float = 0.05, reynolds: floa
 
 
 def schafer_turek_coefficients(sim, u_mean: float, diameter: float, tolerance: float = 1e-5,
-                               every: int = 1000, max_steps: int = 200000) -> tuple:
-    """Run a schafer_turek_scene until its drag coefficient changes by less than ``tolerance``
-    relative over ``every`` steps: (C_D, C_L, steps)."""
+                               every: int = 1000, max_steps: int = 300000) -> tuple:
+    """Run a schafer_turek_scene for at least one flow-through time (22 D / U_mean), then until
+    its drag coefficient changes by less than ``tolerance`` relative over each of two
+    consecutive ``every`` steps: (C_D, C_L, steps)."""
     scale = 2.0 / (u_mean**2 * diameter)
-    previous = None
+    flow_through = int(22 * diameter / u_mean)
+    previous, calm = None, 0
     while sim.step_count < max_steps:
         sim.advance(every)
         drag, lift = (float(v) * scale for v in sim.particles.f_hydro.to_numpy()[0])
-        if previous is not None and abs(drag / previous - 1.0) < tolerance:
+        calm = calm + 1 if previous is not None and abs(drag / previous - 1.0) < tolerance else 0
+        if calm >= 2 and sim.step_count >= flow_through:
             break
         previous = drag
     return drag, lift, sim.step_count

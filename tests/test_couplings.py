@@ -202,3 +202,40 @@ def test_settling_disc_between_walls_per_coupling(coupling):
 
 
 SETTLING_MEASURED = {"bounce_back": 1.030, "psm": 1.050}
+
+
+#: Measured Schafer & Turek 2D-1 coefficients (D = 20, U_mean = 0.025, tau = 0.575, BGK, fp64):
+#: C_D, C_L. At U_mean = 0.05 (tau = 0.65) bounce-back's C_D is 5.660, at D = 30 5.651: the
+#: compressibility error (Mach 0.13 at the inflow's peak) dominates there, so the test runs at
+#: half that speed.
+SCHAFER_TUREK_MEASURED = {"inamuro": (5.750, 0.0115), "inamuro_exact": (5.697, 0.0094),
+                          "bounce_back": (5.609, 0.0121), "psm": (5.638, 0.0098)}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("coupling", COUPLINGS)
+def test_flow_past_a_fixed_disc_at_re_20_schafer_turek(coupling):
+    """Reference: Schafer & Turek (1996), benchmark 2D-1 (validation.SCHAFER_TUREK_2D1): steady
+    channel flow past a cylinder at Re = 20, C_D in [5.57, 5.59], C_L in [0.0104, 0.0110].
+    D = 20, U_mean = 0.025, run to steady state (validation.schafer_turek_coefficients;
+    57,000-82,000 steps). The inertial terms matter here, unlike every Stokes-flow row: flipping
+    the sign of the surface-stress integral's momentum-flux term moves Inamuro's C_D from 5.750
+    to 5.760 (+0.16 %; at Re <= 0.05 it moved 3e-5), which the pin below (0.05 %) catches. Measured (SCHAFER_TUREK_MEASURED): C_D +3.0 % (inamuro's staircase),
+    +2.1 % (inamuro_exact), +0.5 % (bounce_back), +1.0 % (psm) above the interval's centre
+    5.58. Tolerances: C_D within 3.5 % of 5.58 for the Inamuro layers and 1.5 % for the others,
+    and within 0.05 % of the measured value (the run is deterministic; the steady criterion
+    leaves ~1e-4); C_L within 0.003 of the interval's centre (its sign
+    and size: it is 500 times smaller than the drag)."""
+    diameter, u_mean = 20, 0.025
+    sim = Simulation(validation.schafer_turek_scene(diameter, u_mean=u_mean, coupling=coupling))
+    mass0 = sim.mass()
+    drag, lift, steps = validation.schafer_turek_coefficients(sim, u_mean, diameter)
+    print(f"{coupling}: C_D = {drag:.4f}, C_L = {lift:.5f} after {steps} steps")
+    centre_drag = float(np.mean(validation.SCHAFER_TUREK_2D1["drag"]))
+    centre_lift = float(np.mean(validation.SCHAFER_TUREK_2D1["lift"]))
+    limit = 0.035 if coupling.startswith("inamuro") else 0.015
+    assert abs(drag / centre_drag - 1.0) < limit
+    assert drag == pytest.approx(SCHAFER_TUREK_MEASURED[coupling][0], rel=5e-4)
+    assert abs(lift - centre_lift) < 0.003
+    # the inflow and outflow faces carry the same flux, so the channel conserves its mass
+    assert abs(sim.mass() / mass0 - 1.0) < (1e-12 if node_fp() == 64 else 1e-5)

@@ -358,3 +358,55 @@ def test_taylor_green_decay_rate(kind):
     u = sim.velocity()
     resid = np.sqrt(((u[..., 0] - a2 * ux) ** 2 + (u[..., 1] - a2 * uy) ** 2).mean()) / (a2 * amp)
     assert resid < 1e-3, f"velocity field departs from the Taylor-Green mode by {resid:.2e}"
+
+
+# ------------------------------------------------------------------ channel inflow and outflow
+def test_parabolic_inflow_and_outflow_develop_poiseuille_flow():
+    # Reference: plane Poiseuille flow, u(y) = U 4 y (H - y) / H^2. A channel 24 x 17 (H = 16)
+    # whose left and right faces are Inamuro walls moving along their normal with the parabolic
+    # profile (WallProfile.PARABOLIC, peak U = 0.01), tau = 0.8, started at rest: the flow in
+    # between develops into the profile, and the box keeps its mass (the two faces' fluxes
+    # cancel, Domain.flux_balanced, so the closure's mass correction holds it). The Inamuro
+    # closure sets the inflow nodes' unknown populations to an equilibrium, which misses the
+    # non-equilibrium part of the shear stress du/dy along the face: a first-order layer at each
+    # end. Measured in fp64 after 6000 steps (6.6 H^2/nu; the same relative errors at U = 0.05
+    # and 0.005): max |u - u_exact| / U = 0.99 % next to the faces (0.50 % at H = 32), 0.32 %
+    # midway; |v| / U likewise; mass exact (2e-16). Tolerances 1.5 %, 0.5 % and 1e-12 (f32
+    # nodes: 1e-5).
+    from taichi_lbmdem.scene import WallProfile
+
+    nx, ny, tau, peak = 24, 17, 0.8, 0.01
+    face = Wall((peak, 0.0), profile=WallProfile.PARABOLIC)
+    scene = Scene("channel", nx, ny, tau, walls={Face.LEFT: face, Face.RIGHT: face, Face.BOTTOM: Wall(),
+                                                  Face.TOP: Wall()})
+    assert scene.fluid.domain().flux_balanced()
+    sim = Simulation(scene)
+    mass0 = sim.mass()
+    sim.advance(6000)
+    u = sim.velocity()
+    height = ny - 1
+    exact = peak * 4.0 * np.arange(ny) * (height - np.arange(ny)) / height**2
+    error = np.abs(u[..., 0] - exact[None, :]).max(axis=1) / peak
+    assert error.max() < 1.5e-2 and error[nx // 2] < 5e-3
+    assert np.abs(u[..., 1]).max() / peak < 1.5e-2
+    assert abs(sim.mass() / mass0 - 1.0) < (1e-12 if node_fp() == 64 else 1e-5)
+
+
+def test_wall_profiles_are_checked():
+    # A parabolic profile vanishes at the two perpendicular walls: without them it is refused,
+    # and so is an unknown profile, each in one line naming the fix.
+    from taichi_lbmdem.domain import Domain
+    from taichi_lbmdem.errors import ConfigError
+    from taichi_lbmdem.scene import WallProfile
+
+    with pytest.raises(ConfigError, match="profile='cubic' is unknown; use one of: uniform, parabolic"):
+        Wall((0.1, 0.0), profile="cubic")
+    with pytest.raises(ConfigError, match="parabolic profile on left needs walls on bottom and top"):
+        Domain(10, 10, {Face.LEFT: Wall((0.1, 0.0), profile="parabolic"), Face.RIGHT: Wall()})
+    inflow = Wall((0.1, 0.0), profile=WallProfile.PARABOLIC)
+    channel = Domain(10, 11, {Face.LEFT: inflow, Face.RIGHT: inflow, Face.BOTTOM: Wall(), Face.TOP: Wall()})
+    # sum of 4 s (10 - s) / 100 over s = 0..10 is 6.6: the discrete flux of the profile
+    assert channel.inflow(Face.LEFT) == pytest.approx(0.66) and channel.inflow(Face.RIGHT) == pytest.approx(-0.66)
+    assert channel.flux_balanced()
+    assert not Domain(10, 11, {Face.LEFT: inflow, Face.RIGHT: Wall(), Face.BOTTOM: Wall(),
+                               Face.TOP: Wall()}).flux_balanced()
