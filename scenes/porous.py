@@ -49,7 +49,8 @@ class Params:
     ny: int = 100  # lattice nodes along y (walls on the outer rows)
     tau: float = 0.65  # relaxation time of the shear stress; nu = (tau - 1/2)/3
     collision: str = "bgk"  # collision operator: bgk (the paper's), trt or mrt (README, "Collision operators")
-    coupling: str = "inamuro"  # disc-fluid coupling: inamuro (the paper's), bounce_back or psm (README, "Couplings")
+    # disc-fluid coupling: inamuro (the paper's), inamuro_exact, bounce_back or psm (README, "Couplings")
+    coupling: str = "inamuro"
     model: int = 1  # 1: dp = dp1; 2: dp = 2.5 dp1 (the paper's two models)
     dp1: float = 8e-3  # pressure drop per period of model 1 [lattice pressure]
     fines: int = 36  # number of mobile fines

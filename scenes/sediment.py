@@ -45,7 +45,8 @@ class Params:
     ny: int = 81  # lattice nodes along y
     tau: float = 0.8  # relaxation time of the shear stress; nu = (tau - 1/2)/3
     collision: str = "bgk"  # collision operator: bgk (the paper's), trt or mrt (README, "Collision operators")
-    coupling: str = "inamuro"  # disc-fluid coupling: inamuro (the paper's), bounce_back or psm (README, "Couplings")
+    # disc-fluid coupling: inamuro (the paper's), inamuro_exact, bounce_back or psm (README, "Couplings")
+    coupling: str = "inamuro"
     rows: int = 5  # rows of discs in the initial packing
     columns: int = 7  # discs per row
     diameter: float = 7.0  # mean disc diameter [lattice units]

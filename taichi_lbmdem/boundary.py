@@ -31,6 +31,9 @@ class CouplingKind(str, enum.Enum):
 
     - INAMURO: a wall layer of nodes closed by the Inamuro condition at the rigid velocity, the
       force by surface-stress integration (the source study's method);
+    - INAMURO_EXACT: the same wall layer and force, each wall node closed at the velocity that
+      puts the no-slip point on the disc's exact surface (the linear profile through the
+      surface's rigid velocity and the fluid one node outside it, FluidModel.wall_target);
     - BOUNCE_BACK: solid nodes inside the exact circle, interpolated bounce-back on the links that
       cross it (Bouzidi, Firdaouss & Lallemand 2001), the force by momentum exchange on those links;
     - PSM: no solid nodes; every node's cell carries the fraction the disc covers and the

@@ -8,6 +8,10 @@ treatment of nodes that change type:
   nodes with an uncovered 8-neighbour are wall nodes closed by the Inamuro condition at the
   local rigid velocity u_sl = u_p + Omega x (x - x_p); the force is the surface-stress integral
   on a circle R + delta (:class:`SurfaceStress`, Inamuro, Maeba & Ogino 2000).
+- INAMURO_EXACT: the same nodes and force; each wall node is closed at the velocity of the
+  linear profile through the rigid velocity on the exact surface and the fluid's one node
+  outside it (FluidModel.wall_target), so the no-slip point sits on the circle R, not on the
+  staircase of nodes.
 - BOUNCE_BACK: nodes within R are covered (SOLID); every direction a fluid node pulls from a
   covered node is filled by the interpolated bounce-back of Bouzidi, Firdaouss & Lallemand
   (2001) at the exact link fraction q, with the moving-wall term; the force is the momentum

@@ -153,6 +153,8 @@ class Scene:
         coupling: how the discs (mobile and fixed) meet the fluid, a
         :class:`~taichi_lbmdem.boundary.CouplingKind`: "inamuro" (the default, the source study's:
         Inamuro wall layers and the surface-stress force; ``stress`` configures it),
+        "inamuro_exact" (the same, its wall nodes closed at the velocity extrapolated to the exact
+        surface),
         "bounce_back" (interpolated bounce-back links, momentum-exchange force) or "psm"
         (partially saturated cells, Noble & Torczynski 1998).
         """

@@ -78,7 +78,8 @@ def test_taichi_and_numpy_overlap_and_link_fraction_agree():
 
 def test_unknown_coupling_is_refused_in_one_line():
     scene = Scene("s", 20, 20, 0.8)
-    with pytest.raises(ConfigError, match="coupling='ibm' is unknown; use one of: inamuro, inamuro_exact, bounce_back, psm"):
+    known = "inamuro, inamuro_exact, bounce_back, psm"
+    with pytest.raises(ConfigError, match=f"coupling='ibm' is unknown; use one of: {known}"):
         scene.add_particles([10.0], [10.0], [6.0], [1.0], coupling="ibm")
 
 
@@ -166,7 +167,8 @@ def test_dense_square_array_drag_per_coupling(coupling):
     staircase of Inamuro's wall layer overestimates the drag (+5.6 %, +8.4 %, +6.5 % at the three
     positions); closing the same wall nodes at the velocity extrapolated to the exact surface
     (inamuro_exact) leaves +3.0 %, +2.7 %, +2.6 % (3.3x less at D = 32: +0.6 %, +0.9 %, benchmarks/square_array.py,
-    and its stress force is 0.991-0.995 of the balance); BFL's link fractions are closer but low (-1.6 %, -2.7 %, -1.8 %); PSM's cut cells
+    and its stress force is 0.991-0.995 of the balance); BFL's link fractions are closer but low
+    (-1.6 %, -2.7 %, -1.8 %); PSM's cut cells
     are too permeable at tau = 1 (-6.6 %, -6.6 %, -6.3 %). Tolerance: the measured mean
     (SQUARE_ARRAY_MEASURED) within 0.5 % absolute and the spread below 1.5x its measured value
     plus 0.2 %."""
@@ -183,13 +185,14 @@ def test_dense_square_array_drag_per_coupling(coupling):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("coupling", NEW_COUPLINGS)
+@pytest.mark.parametrize("coupling", ["inamuro_exact", *NEW_COUPLINGS])
 def test_settling_disc_between_walls_per_coupling(coupling):
     """Reference: Faxen's drag of a disc midway between two walls (validation.faxen_drag_coefficient),
     U = (rho_s - 1) g pi a^2 / (lambda mu). Gap 40, a = 5, tau = 1, g = 1e-5 (Re = 0.013).
-    Inamuro's (0.970) is test_particles.test_settling_disc_terminal_velocity_faxen; bounce-back
-    and PSM: SETTLING_MEASURED (both faster than Faxen's: their surfaces drag less than the exact
-    circle's, as in the square arrays). Tolerance 1 % of U_Faxen about the measured value and
+    Inamuro's (0.970) is test_particles.test_settling_disc_terminal_velocity_faxen; the others:
+    SETTLING_MEASURED (bounce-back and PSM faster than Faxen's: their surfaces drag less than the
+    exact circle's, as in the square arrays; inamuro_exact's wall target brings the staircase's
+    -3.0 % to +0.2 %). Tolerance 1 % of U_Faxen about the measured value and
     steady to 1 %."""
     radius, gap, tau, g, rho_s = 5.0, 40, 1.0, 1e-5, 2.0
     sim = Simulation(validation.settling_channel_scene(radius, gap, tau, g, rho_s, coupling=coupling))
@@ -201,7 +204,7 @@ def test_settling_disc_between_walls_per_coupling(coupling):
     assert ratio == pytest.approx(SETTLING_MEASURED[coupling], abs=0.01)
 
 
-SETTLING_MEASURED = {"bounce_back": 1.030, "psm": 1.050}
+SETTLING_MEASURED = {"inamuro_exact": 1.002, "bounce_back": 1.030, "psm": 1.050}
 
 
 #: Measured Schafer & Turek 2D-1 coefficients (D = 20, U_mean = 0.025, tau = 0.575, BGK, fp64):
@@ -220,7 +223,8 @@ def test_flow_past_a_fixed_disc_at_re_20_schafer_turek(coupling):
     D = 20, U_mean = 0.025, run to steady state (validation.schafer_turek_coefficients;
     57,000-82,000 steps). The inertial terms matter here, unlike every Stokes-flow row: flipping
     the sign of the surface-stress integral's momentum-flux term moves Inamuro's C_D from 5.750
-    to 5.760 (+0.16 %; at Re <= 0.05 it moved 3e-5), which the pin below (0.05 %) catches. Measured (SCHAFER_TUREK_MEASURED): C_D +3.0 % (inamuro's staircase),
+    to 5.760 (+0.16 %; at Re <= 0.05 it moved 3e-5), which the pin below (0.05 %) catches.
+    Measured (SCHAFER_TUREK_MEASURED): C_D +3.0 % (inamuro's staircase),
     +2.1 % (inamuro_exact), +0.5 % (bounce_back), +1.0 % (psm) above the interval's centre
     5.58. Tolerances: C_D within 3.5 % of 5.58 for the Inamuro layers and 1.5 % for the others,
     and within 0.05 % of the measured value (the run is deterministic; the steady criterion
