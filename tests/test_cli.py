@@ -79,7 +79,8 @@ def test_unknown_coupling_one_line_error(tmp_path, capsys, scene):
                          "--set", "coupling=ibm"], capsys)
     assert code == 2 and not (tmp_path / "r").exists()
     lines = [line for line in err.strip().splitlines() if not line.startswith("[Taichi]")]
-    assert len(lines) == 1 and "coupling='ibm'" in lines[0] and "inamuro, bounce_back, psm" in lines[0], err
+    known = "inamuro, inamuro_exact, bounce_back, psm"
+    assert len(lines) == 1 and "coupling='ibm'" in lines[0] and known in lines[0], err
 
 
 def test_unwritable_out(tmp_path, capsys):

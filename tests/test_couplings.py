@@ -180,7 +180,7 @@ def test_dense_square_array_drag_per_coupling(coupling):
     mean, spread = SQUARE_ARRAY_MEASURED[coupling]
     assert np.mean(errors) == pytest.approx(mean, abs=0.005)
     assert errors.max() - errors.min() < 1.5 * spread + 0.002
-    if coupling != "inamuro":  # the link and cell forces are the momentum balance itself
+    if not coupling.startswith("inamuro"):  # the link and cell forces are the momentum balance itself
         assert all(r == pytest.approx(1.0, abs=1e-4) for _, r, _ in runs)
 
 
