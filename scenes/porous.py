@@ -130,6 +130,8 @@ def build(p: Params) -> Scene:
     gaps = throats(p)
     track = {"last": fx.copy(), "shift": np.zeros(n_fines)}
     peak = [0.0, 0.0, 0.0]
+    scene.keep("fines_track", track)
+    scene.keep("path_peaks", peak)
 
     def unwrapped_x(sim) -> np.ndarray:
         now = sim.particles.pos.to_numpy()[:n_fines, 0].astype(np.float64)

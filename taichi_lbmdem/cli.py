@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 import time
@@ -19,11 +20,20 @@ EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT, EXIT_DIVERGED = 0, 1, 2, 3
 
 def make_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="taichi-lbmdem", description="2D LBM-DEM simulator: run a scene file.")
-    p.add_argument("scene", help="path to a scene file (e.g. scenes/poiseuille.py); it is executed as Python")
-    p.add_argument("--arch", default="cpu", choices=[a.value for a in runtime.Arch],
-                   help="Taichi backend (default cpu)")
-    p.add_argument("--fp", type=int, default=32, choices=[32, 64], help="floating-point precision (default 32)")
-    p.add_argument("--steps", type=int, default=None, help="number of steps (default: the scene's)")
+    p.add_argument("scene", nargs="?", default=None,
+                   help="path to a scene file (e.g. scenes/poiseuille.py); it is executed as Python")
+    p.add_argument("--arch", default=None, choices=[a.value for a in runtime.Arch],
+                   help="Taichi backend (default cpu; a resumed run: the one it ran on)")
+    p.add_argument("--fp", type=int, default=None, choices=[32, 64],
+                   help="floating-point precision (default 32; a resumed run keeps its own)")
+    p.add_argument("--steps", type=int, default=None,
+                   help="number of steps (default: the scene's; with --resume, the total to reach)")
+    p.add_argument("--checkpoint-every", type=int, default=None, metavar="K",
+                   help="steps between checkpoints in RUN_DIR/checkpoints (default: a tenth of the run, none "
+                        "under 1000 steps; 0: none); an ok run also writes one at its end")
+    p.add_argument("--resume", default=None, metavar="RUN_DIR",
+                   help="continue the run in RUN_DIR from its newest checkpoint, appending to its files "
+                        "(the scene file and --set values must be the run's own)")
     p.add_argument("--out", default=None, help="run directory (default runs/<scene>-<time>); must be new or empty")
     p.add_argument("--overwrite", action="store_true",
                    help="reuse a non-empty --out: remove the files an earlier run wrote there first")
@@ -66,20 +76,87 @@ def main(argv: list[str] | None = None, *, exiting: bool = False) -> int:
 
 
 def _main(args) -> int:
+    from .checkpoint import file_hash
     from .loader import build_scene
     from .runner import run
 
     check_counts(args)
-    runtime.init(args.arch, args.fp, threads=args.threads)
+    if args.resume is not None:
+        return _resume(args)
+    if args.scene is None:
+        raise ConfigError("give a scene file (e.g. scenes/poiseuille.py), or --resume RUN_DIR")
+    runtime.init(args.arch or "cpu", args.fp or 32, threads=args.threads)
     scene, params = build_scene(args.scene, args.overrides)
     out = args.out or str(Path("runs") / f"{scene.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     if args.no_video:
         scene.video = False
     if args.gui:
         return _gui(args, scene, out)
+    provenance = {"scene_file": str(Path(args.scene).resolve()), "scene_sha256": file_hash(args.scene),
+                  "overrides": list(args.overrides)}
     summary = run(scene, out, steps=args.steps, quiet=args.quiet, params=params, overwrite=args.overwrite,
-                  vtk_every=args.vtk_every)
+                  vtk_every=args.vtk_every, checkpoint_every=args.checkpoint_every, provenance=provenance)
     return _report(scene.name, summary, out)
+
+
+def _resume(args) -> int:
+    """--resume RUN_DIR: the run's own scene file, parameters, precision and options, checked
+    against what its newest checkpoint recorded; then the run continues."""
+    from . import checkpoint
+    from .loader import build_scene
+    from .runner import run
+
+    for flag, given in (("--out", args.out), ("--overwrite", args.overwrite), ("--gui", args.gui)):
+        if given:
+            raise ConfigError(f"--resume continues the run in its own directory; drop {flag}")
+    path = checkpoint.latest(args.resume)
+    meta = checkpoint.read_meta(path)
+    scene_file = meta.get("scene_file")
+    if not scene_file:
+        raise ConfigError(f"--resume {args.resume}: the checkpoint names no scene file (the run was not started "
+                          "from the command line); resume it from Python with runner.run(..., resume=...)")
+    if args.scene is not None:
+        scene_file = args.scene  # the run's file, perhaps moved: it must still hash the same
+    if not Path(scene_file).is_file():
+        raise ConfigError(f"--resume: the run's scene file {scene_file} is gone; give it as the scene argument")
+    if checkpoint.file_hash(scene_file) != meta["scene_sha256"]:
+        raise ConfigError(f"--resume: scene file {scene_file} changed since the checkpoint (sha256 "
+                          f"{meta['scene_sha256'][:12]}... then, {checkpoint.file_hash(scene_file)[:12]}... now); "
+                          "restore it or start a new run")
+    if args.fp is not None and args.fp != meta["fp"]:
+        raise ConfigError(f"--resume: the run used --fp {meta['fp']}, not {args.fp}; drop --fp")
+    if args.vtk_every and args.vtk_every != meta["vtk_every"]:
+        raise ConfigError(f"--resume: the run wrote ParaView files every {meta['vtk_every']} steps, not "
+                          f"{args.vtk_every}; drop --vtk-every")
+    runtime.init(args.arch or meta["arch"], meta["fp"], threads=args.threads)
+    scene, params = build_scene(scene_file, meta["overrides"])
+    if args.overrides:
+        _, asked = build_scene(scene_file, args.overrides)
+        for key, value in asked.items():
+            if _jsonish(value) != _jsonish(params[key]):
+                raise ConfigError(f"--resume: --set {key}={value} differs from the run's {key}={params[key]}; "
+                                  "a resumed run keeps its parameters (start a new run to change them)")
+    if _jsonish(params) != _jsonish(meta["params"]):
+        changed = [k for k in params if _jsonish(params[k]) != _jsonish(meta["params"].get(k))]
+        raise ConfigError(f"--resume: the scene now resolves {changed[0]}={params[changed[0]]}, the checkpoint has "
+                          f"{meta['params'].get(changed[0])}; start a new run")
+    scene.video = meta["video"]
+    if args.no_video:
+        scene.video = False
+    total = meta["steps"] if args.steps is None else args.steps
+    if total < meta["step"]:
+        raise ConfigError(f"--steps {total}: the checkpoint is at step {meta['step']}; give a larger total")
+    _, arrays = checkpoint.load(path)
+    every = meta["checkpoint_every"] if args.checkpoint_every is None else args.checkpoint_every
+    provenance = {k: meta[k] for k in ("scene_file", "scene_sha256", "overrides")}
+    summary = run(scene, args.resume, steps=total, quiet=args.quiet, params=params, vtk_every=meta["vtk_every"],
+                  checkpoint_every=every, provenance=provenance, resume=(meta, arrays))
+    return _report(scene.name, summary, args.resume)
+
+
+def _jsonish(value):
+    """A parameter as a checkpoint's JSON holds it (tuples as lists, enums as values)."""
+    return json.loads(json.dumps(value, default=lambda v: getattr(v, "value", str(v))))
 
 
 def check_counts(args) -> None:
@@ -87,6 +164,8 @@ def check_counts(args) -> None:
         raise ConfigError(f"--steps {args.steps} must be >= 0")
     if args.vtk_every < 0:
         raise ConfigError(f"--vtk-every {args.vtk_every} must be >= 0 (0: no ParaView files)")
+    if args.checkpoint_every is not None and args.checkpoint_every < 0:
+        raise ConfigError(f"--checkpoint-every {args.checkpoint_every} must be >= 0 (0: no checkpoints)")
 
 
 def _report(name: str, summary: dict, out: str) -> int:

@@ -72,9 +72,14 @@ class FieldRecorder:
         self.velocity: list[np.ndarray] = []
 
     @classmethod
-    def resume(cls, run_dir: str | os.PathLike) -> FieldRecorder:
-        """A recorder that continues the ``frames.npz`` already in ``run_dir``."""
+    def resume(cls, run_dir: str | os.PathLike, upto: int | None = None) -> FieldRecorder:
+        """A recorder that continues the ``frames.npz`` already in ``run_dir`` (its frames up to
+        step ``upto``, default all)."""
         frames = load_frames(run_dir)
+        if upto is not None:
+            keep = frames.step <= upto
+            frames = FieldFrames(step=frames.step[keep], time=frames.time[keep], velocity=frames.velocity[keep],
+                                 solid=frames.solid, origin=frames.origin, grid=frames.grid)
         wx, wy = frames.solid.shape
         ox, oy = frames.origin
         solid = np.zeros(frames.grid, bool)

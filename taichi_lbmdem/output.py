@@ -12,6 +12,9 @@
   ("running", then "ok", "diverged", "interrupted" or "failed"), ``message`` (why it stopped, if
   not ok), ``signal`` (the signal that interrupted it) and the scene's final diagnostics. Every
   exit after the first write ends the status in one of the four.
+- ``checkpoints/step_<step>.npz``: the newest two checkpoints (checkpoint.py), from which
+  ``--resume`` continues the run; the files above are then cut back to the checkpoint's step and
+  appended to.
 """
 
 from __future__ import annotations
@@ -50,7 +53,7 @@ def _jsonable(value):
 
 #: Files and folders a run writes into its directory; --overwrite removes these (and only these).
 RUN_FILES = ("params.json", "summary.json", "timeseries.csv", "particles.npz", "frames.npz", "animation.mp4",
-             "fluid.pvd", "discs.pvd", "vtk", "imgui.ini")
+             "fluid.pvd", "discs.pvd", "vtk", "imgui.ini", "checkpoints")
 RUN_PATTERNS = ("screenshot_*.png", "*.tmp", "*.tmp.*")
 
 
@@ -89,7 +92,9 @@ def atomic_write(path: Path, write) -> None:
 
 
 class RunDirectory:
-    def __init__(self, path: str | os.PathLike, diagnostic_names: list[str]):
+    """The files of one run. resume_step: continue an existing run directory from that step."""
+
+    def __init__(self, path: str | os.PathLike, diagnostic_names: list[str], resume_step: int | None = None):
         self.path = Path(path)
         try:
             self.path.mkdir(parents=True, exist_ok=True)
@@ -100,12 +105,43 @@ class RunDirectory:
             raise ConfigError(f"--out {self.path}: folder is not writable ({exc.strerror}); "
                               "choose another with --out DIR") from None
         self.columns = BASE_COLUMNS + list(diagnostic_names) + TAIL_COLUMNS
-        self._csv_file = open(self.path / "timeseries.csv", "w", newline="")
-        self._csv = csv.writer(self._csv_file)
-        self._csv.writerow(self.columns)
-        self._csv_file.flush()
         self.summary: dict = {}
         self.last_row_step: int | None = None
+        if resume_step is None:
+            self._csv_file = open(self.path / "timeseries.csv", "w", newline="")
+            self._csv = csv.writer(self._csv_file)
+            self._csv.writerow(self.columns)
+            self._csv_file.flush()
+        else:
+            self._reopen(resume_step)
+
+    def _reopen(self, step: int) -> None:
+        """Continue a run from ``step``: timeseries.csv keeps its rows up to that step (later ones
+        were written after the checkpoint and will be written again), summary.json its keys but
+        the stopped run's message."""
+        table = self.path / "timeseries.csv"
+        with open(table, newline="") as fh:
+            rows = list(csv.reader(fh))
+        if not rows or rows[0] != self.columns:
+            raise ConfigError(f"--resume: {table} does not have this scene's columns; "
+                              "the run directory was changed since the checkpoint")
+        kept = [row for row in rows[1:] if row and int(row[0]) <= step]
+        if kept:
+            self.last_row_step = int(kept[-1][0])
+
+        def rewrite(tmp):
+            with open(tmp, "w", newline="") as fh:
+                csv.writer(fh).writerows([rows[0], *kept])
+
+        atomic_write(table, rewrite)
+        self._csv_file = open(table, "a", newline="")
+        self._csv = csv.writer(self._csv_file)
+        try:
+            self.summary = json.loads((self.path / "summary.json").read_text())
+        except (OSError, ValueError):
+            self.summary = {}
+        for key in ("message", "signal"):
+            self.summary.pop(key, None)
 
     def write_params(self, params: dict) -> None:
         self._write_json("params.json", params)
@@ -177,6 +213,15 @@ class ParticleRecorder:
         self.static = {"diameter": np.asarray(diameter), "density": np.asarray(density), "fixed": np.asarray(fixed)}
         self.steps: list[int] = []
         self.frames: dict[str, list] = {k: [] for k in FRAME_KEYS}
+
+    def resume(self, step: int) -> None:
+        """Continue the particles.npz in the folder with its frames up to ``step``."""
+        if not self.path.exists():
+            return
+        with np.load(self.path) as data:
+            keep = data["step"] <= step
+            self.steps = data["step"][keep].tolist()
+            self.frames = {k: list(data[k][keep]) for k in FRAME_KEYS}
 
     def add(self, step: int, snapshot: dict) -> None:
         if self.steps and self.steps[-1] == step:

@@ -17,6 +17,7 @@ All in lattice units. Every file is written under a temporary name and renamed.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +45,21 @@ class VtkOutput:
         self.folder = self.run_dir / "vtk"
         self.folder.mkdir(parents=True, exist_ok=True)
         self.series: dict[str, list[tuple[Path, float]]] = {"fluid": [], "discs": []}
+
+    def resume(self, upto: int) -> None:
+        """Continue the series in the run directory with its files up to step ``upto``; later
+        ones (written after the checkpoint) are removed."""
+        for name in self.series:
+            for path in sorted(self.folder.glob(f"{name}_*.vt[ip]")):
+                match = re.fullmatch(rf"{name}_(\d+)\.vt[ip]", path.name)
+                if match is None:  # a temporary file of a write the stop cut short
+                    path.unlink()
+                    continue
+                step = int(match.group(1))
+                if step <= upto:
+                    self.series[name].append((path, step * self.time_step))
+                else:
+                    path.unlink()
 
     def add(self) -> None:
         sim = self.sim

@@ -11,8 +11,11 @@ import errno
 import logging
 import sys
 import time
+from pathlib import Path
 
-from . import runtime, signals
+import numpy as np
+
+from . import checkpoint, runtime, signals
 from .errors import DivergenceError, RunError
 from .guards import GUARD_EVERY, check_quick, check_state, scene_driving
 from .output import ParticleRecorder, RunDirectory, disk_full_message, prepare_out
@@ -51,34 +54,58 @@ class Progress:
             sys.stderr.write("\n")
 
 
+def default_checkpoint_every(total: int) -> int:
+    """Every tenth of the run; none for runs under MIN_CHECKPOINTED_STEPS (seconds long)."""
+    return 0 if total < MIN_CHECKPOINTED_STEPS else -(-total // 10)
+
+
+#: Runs shorter than this get no checkpoints unless --checkpoint-every asks for them.
+MIN_CHECKPOINTED_STEPS = 1000
+
+
 def run(scene: Scene, out: str, steps: int | None = None, quiet: bool = False, params: dict | None = None,
-        overwrite: bool = False, vtk_every: int = 0) -> dict:
+        overwrite: bool = False, vtk_every: int = 0, checkpoint_every: int | None = None,
+        provenance: dict | None = None, resume: tuple[dict, dict] | None = None) -> dict:
     """Run a scene to completion (or divergence, or a stop signal) and return the summary dict.
 
     A configuration refused while the Simulation is built (ConfigError) leaves no run directory.
     After that, a failure outside the physics (a full disk) raises RunError and any other
     exception is re-raised, each once the summary says ``failed``. vtk_every: steps between
-    ParaView files (paraview.py; 0: none).
+    ParaView files (paraview.py; 0: none). checkpoint_every: steps between checkpoints (0: none;
+    None: :func:`default_checkpoint_every`); a run that ends ``ok`` also writes one at its end.
+    provenance: what a checkpoint records of where the scene came from (the CLI's scene file,
+    its hash and the --set overrides). resume: (meta, arrays) of a checkpoint of the run in
+    ``out``, which the run then continues from (checkpoint.py).
     """
     scene.validate()
     total = scene.steps if steps is None else int(steps)
-    path = prepare_out(out, overwrite)
+    every = default_checkpoint_every(total) if checkpoint_every is None else int(checkpoint_every)
+    path = Path(out) if resume else prepare_out(out, overwrite)
     t_start = time.perf_counter()
     with Simulation(scene) as sim:
-        rundir = RunDirectory(path, [name for name, _ in scene.diagnostics])
-        loop = _Loop(scene, sim, rundir, total, t_start, quiet, vtk_every)
-        return loop.run(params or scene.params)
+        names = [name for name, _ in scene.diagnostics]
+        if resume:
+            meta, arrays = resume
+            checkpoint.restore(sim, arrays, meta["numbers"])
+            rundir = RunDirectory(path, names, resume_step=sim.step_count)
+        else:
+            rundir = RunDirectory(path, names)
+        loop = _Loop(scene, sim, rundir, total, t_start, quiet, vtk_every, every, provenance or {})
+        return loop.run(params or scene.params, resume[0] if resume else None)
 
 
 class _Loop:
     """One run's schedule of steps, guards and outputs, and its way out."""
 
     def __init__(self, scene: Scene, sim: Simulation, rundir: RunDirectory, total: int, t_start: float,
-                 quiet: bool, vtk_every: int):
+                 quiet: bool, vtk_every: int, checkpoint_every: int = 0, provenance: dict | None = None):
         self.scene, self.sim, self.rundir, self.total, self.t_start = scene, sim, rundir, total, t_start
         self.progress = Progress(total, sim.nx * sim.ny, enabled=not quiet)
         self.driving = scene_driving(scene)
         self.vtk_every = int(vtk_every)
+        self.checkpoint_every = int(checkpoint_every)
+        self.provenance = provenance or {}
+        self.params: dict = {}
         self.save_every = scene.output_every
         if scene.particles is not None:
             self.save_every = scene.particles.save_every or scene.output_every
@@ -88,11 +115,14 @@ class _Loop:
         self.row: dict = {}
         self.mass0 = None  # the fluid mass at the first row, for mass_drift
 
-    def run(self, params: dict) -> dict:
+    def run(self, params: dict, resume: dict | None = None) -> dict:
         raised = None
         status, message, extra = "ok", "", {}
         try:
-            self.start(params)
+            if resume is None:
+                self.start(params)
+            else:
+                self.continue_from(params, resume)
             self.steps()
             self.finish()
         except DivergenceError as exc:
@@ -119,6 +149,7 @@ class _Loop:
     # -- the run's parts ---------------------------------------------------------------
     def start(self, params: dict) -> None:
         scene, rundir = self.scene, self.rundir
+        self.params = params
         rundir.write_params({"scene": scene.name, "steps": self.total, "params": params,
                              "arch": runtime.arch_name(), "fp": runtime.precision()})
         rundir.write_summary(scene=scene.name, grid=[self.sim.nx, self.sim.ny], steps=0, wall_seconds=0.0, mlups=0.0,
@@ -126,9 +157,22 @@ class _Loop:
         self.open_outputs()
         self.after_steps()
 
+    def continue_from(self, params: dict, meta: dict) -> None:
+        """The outputs of a resumed run, cut back to the checkpoint's step, and the loop's own
+        state as it was there; the summary says ``running`` again."""
+        step = self.sim.step_count
+        self.params = params
+        loop = meta["loop"]
+        self.mass0, self.row = loop["mass0"], loop["row"]
+        self.loop_seconds, self.timed_steps = loop["loop_seconds"], loop["timed_steps"]
+        self.t_start -= loop["wall_seconds"]
+        self.open_outputs(resume_step=step, vmax=loop.get("vmax"))
+        self.write_summary("running")
+        log.info("resumed %s at step %d of %d", self.rundir.path, step, self.total)
+
     def steps(self) -> None:
         sim = self.sim
-        if self.total > 0:  # the first step compiles the kernels: keep it out of the timed loop
+        if sim.step_count < self.total:  # the first step compiles the kernels: keep it out of the timed loop
             sim.advance(1)
             runtime_sync()
             self.after_steps()
@@ -145,6 +189,8 @@ class _Loop:
 
     def periods(self) -> list[int]:
         periods = [self.scene.output_every, self.save_every, GUARD_EVERY]
+        if self.checkpoint_every:
+            periods.append(self.checkpoint_every)
         if self.frames:
             periods.append(self.scene.frame_every)
         if self.vtk:
@@ -167,6 +213,19 @@ class _Loop:
             self.frames.add()
         if self.vtk and (step % self.vtk_every == 0 or last):
             self.vtk.add()
+        if self.checkpoint_every and step and (step % self.checkpoint_every == 0 or last):
+            self.write_checkpoint()
+
+    def write_checkpoint(self) -> None:
+        """A checkpoint of this step (held from stop signals, so that it is whole)."""
+        loop = {"mass0": self.mass0, "row": self.row, "loop_seconds": self.loop_seconds,
+                "timed_steps": self.timed_steps, "wall_seconds": time.perf_counter() - self.t_start,
+                "vmax": self.frames.vmax if self.frames else None}
+        meta = {**self.provenance, "scene": self.scene.name, "steps": self.total, "params": self.params,
+                "arch": runtime.arch_option(), "fp": runtime.precision(), "vtk_every": self.vtk_every,
+                "checkpoint_every": self.checkpoint_every, "video": bool(self.scene.video), "loop": loop}
+        with signals.held():
+            checkpoint.write(self.rundir.path, self.sim, meta)
 
     def finish(self) -> None:
         final = {}
@@ -212,17 +271,22 @@ class _Loop:
               status=status, **values, **extra)
 
     # -- outputs besides the rows ------------------------------------------------------------
-    def open_outputs(self) -> None:
+    def open_outputs(self, resume_step: int | None = None, vmax: float | None = None) -> None:
+        """The recorders; resume_step: continue the run directory's files, cut back to that step."""
         scene, sim, path = self.scene, self.sim, self.rundir.path
         if sim.particles is not None:
             spec = scene.particles
             self.recorder = ParticleRecorder(path, spec.diameter, spec.density, spec.fixed)
+            if resume_step is not None:
+                self.recorder.resume(resume_step)
         if scene.frame_every > 0:
-            self.frames = FrameOutput(scene, sim, path, self.rundir)
+            self.frames = FrameOutput(scene, sim, path, self.rundir, resume_step=resume_step, vmax=vmax)
         if self.vtk_every > 0:
             from .paraview import VtkOutput
 
             self.vtk = VtkOutput(path, sim, scene.time_step)
+            if resume_step is not None:
+                self.vtk.resume(resume_step)
 
     def close_outputs(self) -> None:
         self.progress.close()
@@ -245,19 +309,44 @@ class FrameOutput:
     If ffmpeg stops (killed, crashed) the run goes on without the video: the unfinished MP4,
     which no player could open, is removed, and summary.json says why (``video_error``)."""
 
-    def __init__(self, scene: Scene, sim: Simulation, path, rundir: RunDirectory):
+    def __init__(self, scene: Scene, sim: Simulation, path, rundir: RunDirectory, resume_step: int | None = None,
+                 vmax: float | None = None):
         from .figures import FieldRecorder
         from .render import FrameRenderer, VideoWriter
 
         self.sim, self.scene, self.rundir = sim, scene, rundir
         self.solid = sim.model.static_types != 0  # static solids; discs are drawn as discs
-        self.fields = FieldRecorder(path, self.solid, scene.frame_crop)
-        self.renderer = FrameRenderer(sim.nx, sim.ny, field=scene.frame_field, crop=scene.frame_crop,
+        resuming = resume_step is not None and (path / "frames.npz").exists()
+        self.fields = (FieldRecorder.resume(path, resume_step) if resuming
+                       else FieldRecorder(path, self.solid, scene.frame_crop))
+        self.renderer = FrameRenderer(sim.nx, sim.ny, field=scene.frame_field, crop=scene.frame_crop, vmax=vmax,
                                       title=scene.name, periodic=(sim.model.periodic_x, sim.model.periodic_y),
                                       ) if scene.video else None
         self.video = VideoWriter(path / "animation.mp4") if scene.video else None
         spec = scene.particles
         self.discs = None if spec is None else {"diameter": spec.diameter, "fixed": spec.fixed}
+        if resuming and self.video is not None:
+            self.render_saved(path)
+
+    @property
+    def vmax(self) -> float | None:
+        """The video's colour scale (fixed by its first frame)."""
+        return None if self.renderer is None else self.renderer.vmax
+
+    def render_saved(self, path) -> None:
+        """A resumed run's video: its frames so far rendered again from frames.npz and the
+        particle frames (the stopped run's MP4 may be unfinished, and cannot be appended to)."""
+        from .figures import load_particle_frames, particles_at
+
+        saved = load_particle_frames(path)
+        velocity = np.zeros((self.sim.nx, self.sim.ny, 2))
+        window = self.fields.window
+        for step, when, frame in zip(self.fields.steps, self.fields.times, self.fields.velocity):
+            velocity[window] = frame
+            particles = None
+            if self.discs is not None:
+                particles = particles_at(saved, step, (0, 0))
+            self.append(self.renderer.render(velocity, self.solid, particles, step, when))
 
     def add(self) -> None:
         sim = self.sim
@@ -269,14 +358,16 @@ class FrameOutput:
             if self.discs is not None:
                 snap = sim.particles.snapshot()
                 particles = {"x": snap["x"], "y": snap["y"], "angle": snap["angle"], **self.discs}
-            frame = self.renderer.render(velocity, self.solid, particles, sim.step_count, time)
-            try:
-                with signals.held():
-                    self.video.append(frame)
-            except OSError as exc:
-                if exc.errno in (errno.ENOSPC, errno.EDQUOT):
-                    raise
-                self.drop_video(exc)
+            self.append(self.renderer.render(velocity, self.solid, particles, sim.step_count, time))
+
+    def append(self, frame) -> None:
+        try:
+            with signals.held():
+                self.video.append(frame)
+        except OSError as exc:
+            if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+                raise
+            self.drop_video(exc)
 
     def drop_video(self, exc: OSError) -> None:
         video, self.video = self.video, None

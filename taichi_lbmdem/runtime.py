@@ -129,7 +129,13 @@ def precision() -> int:
 
 
 def arch_name() -> str:
+    """The backend Taichi runs on (x64, cuda, ...)."""
     return _state.get("arch_name", "uninitialised")
+
+
+def arch_option() -> str:
+    """The --arch value Taichi was initialised with (cpu, gpu, ...)."""
+    return _state["settings"][0].value
 
 
 def numpy_float():

@@ -126,6 +126,7 @@ class Scene:
         self.initial_velocity: np.ndarray | None = None
         self.diagnostics: list[tuple[str, Diagnostic]] = []
         self.finishers: list[Finisher] = []
+        self.kept: dict[str, dict | list | np.ndarray] = {}
         self.params: dict = {}
         self.particles: ParticleSpec | None = None
         self.frame_every = 0  # steps between saved velocity frames (frames.npz) and MP4 frames; 0: none
@@ -201,6 +202,14 @@ class Scene:
         if not name.isidentifier():
             raise ConfigError(f"diagnostic name {name!r} must be an identifier (letters, digits, _)")
         self.diagnostics.append((name, fn))
+
+    def keep(self, name: str, container: dict | list | np.ndarray) -> None:
+        """Register state a diagnostic keeps between rows (a running peak, an unwrapped position):
+        a dict of numbers or arrays, a list of numbers or an array, changed in place. Checkpoints
+        save it and a resumed run restores it, so that its columns continue as if never stopped."""
+        if not name.isidentifier() or name in self.kept:
+            raise ConfigError(f"kept state name {name!r} must be a new identifier")
+        self.kept[name] = container
 
     def on_finish(self, fn: Finisher) -> None:
         """fn(sim) -> dict of final results merged into summary.json at the end of the run."""

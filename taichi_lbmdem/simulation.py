@@ -149,8 +149,8 @@ class Simulation:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def __del__(self):
-        snode_trees.destroy_later(self._trees)  # freed when the next Simulation is built
+    def __del__(self, _destroy_later=snode_trees.destroy_later):  # bound now: at exit the module may be gone
+        _destroy_later(self._trees)  # freed when the next Simulation is built
 
     def _require_open(self) -> None:
         if self.closed:  # its fields' memory is freed: reading them would crash the process

@@ -64,10 +64,11 @@ def destroy(trees: list) -> None:
 _collected: list = []
 
 
-def destroy_later(trees: list) -> None:
+def destroy_later(trees: list, _pending: list = _collected) -> None:
     """For ``__del__``: the collector may run inside any Taichi call (a kernel being compiled),
-    where destroying a tree, which invalidates every compiled kernel, is not safe."""
-    _collected.extend(trees)
+    where destroying a tree, which invalidates every compiled kernel, is not safe. (The list is
+    bound at definition: at interpreter exit the module's globals are gone before the objects.)"""
+    _pending.extend(trees)
     trees.clear()
 
 

@@ -84,7 +84,7 @@ def test_unknown_coupling_is_refused_in_one_line():
 
 
 # ------------------------------------------------------------------------------ invariants
-@pytest.mark.parametrize("coupling", NEW_COUPLINGS)
+@pytest.mark.parametrize("coupling", [pytest.param("bounce_back", marks=pytest.mark.slow), "psm"])
 def test_fluid_and_discs_conserve_momentum_and_mass_together(coupling):
     """Reference: exact conservation. Three discs (one pair colliding) in a wall-free periodic box
     with a random initial flow, 1000 steps: the momentum the fluid loses on the links (bounce-
@@ -158,7 +158,8 @@ SQUARE_ARRAY_MEASURED = {"inamuro": (0.068, 0.028), "inamuro_exact": (0.028, 0.0
                          "psm": (-0.065, 0.003)}
 
 
-@pytest.mark.parametrize("coupling", ["bounce_back", "inamuro_exact", pytest.param("psm", marks=pytest.mark.slow),
+@pytest.mark.parametrize("coupling", [pytest.param("bounce_back", marks=pytest.mark.slow), "inamuro_exact",
+                                      pytest.param("psm", marks=pytest.mark.slow),
                                       pytest.param("inamuro", marks=pytest.mark.slow)])
 def test_dense_square_array_drag_per_coupling(coupling):
     """Reference: Sangani & Acrivos (1982), square array at solid fraction c = 0.3,

@@ -135,6 +135,7 @@ def test_gui_keys_pause_step_pressure_screenshot_quit(tmp_path, display):
     assert shots[0].stat().st_size > 1000
 
 
+@pytest.mark.slow
 def test_gui_click_adds_a_disc_where_clicked(tmp_path, display):
     """A left click adds a disc at the lattice point under the cursor (within half a node, the
     pixel -> lattice mapping of the renderer); a click on a disc is refused with a message."""

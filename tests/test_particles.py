@@ -188,6 +188,7 @@ def test_small_disc_warns(caplog):
     assert len(lines) == 1 and "\n" not in lines[0] and "particle 0" in lines[0] and "finer lattice" in lines[0]
 
 
+@pytest.mark.slow
 def test_moments_recorded_only_near_discs_give_the_same_forces():
     """The LBM records the pre-collision moments only in the lane blocks that the stress stencils
     read (FluidModel.moment_blocks, marked by SurfaceStress.request_moments). Recording them

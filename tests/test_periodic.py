@@ -33,17 +33,26 @@ def crossing_scene(case: str) -> Scene:
     return validation.crossing_scene(case, CROSSING_STEPS, SAVE_EVERY)
 
 
-@pytest.fixture(scope="module")
-def crossings(tmp_path_factory):
-    """Every case through the runner: particles.npz and timeseries.csv of each run."""
-    runs = {}
-    for case in ("pressure_x", "force_x", "force_y", "diagonal"):
-        out = tmp_path_factory.mktemp(case)
+class CrossingRuns(dict):
+    """Each case through the runner, run when a test first asks for it: particles.npz and
+    timeseries.csv of the run."""
+
+    def __init__(self, tmp_path_factory):
+        super().__init__()
+        self.tmp_path_factory = tmp_path_factory
+
+    def __missing__(self, case: str):
+        out = self.tmp_path_factory.mktemp(case)
         summary = run(crossing_scene(case), str(out), quiet=True)
         assert summary["status"] == "ok", summary
-        runs[case] = (dict(np.load(out / "particles.npz")), np.genfromtxt(out / "timeseries.csv", delimiter=",",
+        self[case] = (dict(np.load(out / "particles.npz")), np.genfromtxt(out / "timeseries.csv", delimiter=",",
                                                                           names=True))
-    return runs
+        return self[case]
+
+
+@pytest.fixture(scope="module")
+def crossings(tmp_path_factory):
+    return CrossingRuns(tmp_path_factory)
 
 
 def along_flow(case: str, frames: dict):
@@ -55,7 +64,8 @@ def along_flow(case: str, frames: dict):
     return np.unwrap(frames["x"][:, 0], period=LENGTH), frames["vx"][:, 0], LENGTH
 
 
-@pytest.mark.parametrize("case", ["pressure_x", "force_x", "force_y", "diagonal"])
+@pytest.mark.parametrize("case", ["pressure_x", "force_x", pytest.param("force_y", marks=pytest.mark.slow),
+                                  pytest.param("diagonal", marks=pytest.mark.slow)])
 def test_disc_crosses_periodic_faces_smoothly(crossings, case):
     """A disc carried across a periodic face keeps its velocity: in the frames within D/2 of the
     face, within 1 % of its values half a period before and after, interpolated in time to the

@@ -1,0 +1,162 @@
+"""Checkpoints and --resume: a run killed with SIGKILL and resumed from its newest checkpoint
+writes the same timeseries.csv and particles.npz, bit for bit, as the run never stopped, and
+summary.json the same apart from wall times; resuming with a changed scene file or parameters
+is refused in one line.
+
+The kill tests run the CLI in subprocesses with one Taichi thread: with more, the step's
+parallel float reductions (atomic additions) sum in a varying order, and two runs of the same
+command differ in the last bits (README, "Checkpoints and resume").
+"""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from taichi_lbmdem import checkpoint
+from taichi_lbmdem.runtime import worker_env
+
+from .conftest import FP
+from .test_cli import one_error_line, run_cli
+
+ROOT = Path(__file__).resolve().parents[1]
+CLOSED_BOX = ROOT / "tests" / "scenes" / "closed_box.py"
+
+#: (scene, --set values, steps, checkpoint every): the sediment box (walls, contacts with
+#: history, the bed's diagnostics) and the porous channel (periodic pressure drop, fixed grains,
+#: fines crossing the period, diagnostics that keep state between rows).
+KILL_CASES = {
+    "sediment": (ROOT / "scenes" / "sediment.py", ["output_every=100", "frame_every=300"], 1200, 300),
+    "porous": (ROOT / "scenes" / "porous.py", ["output_every=100", "frame_every=300"], 1200, 300),
+}
+
+
+def cli(scene_or_resume: list[str], out: Path | None, *args: str) -> subprocess.Popen:
+    command = [sys.executable, "-m", "taichi_lbmdem", *scene_or_resume, "--quiet", *args]
+    if out is not None:
+        command += ["--out", str(out)]
+    return subprocess.Popen(command, env=worker_env(1), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def summary(out: Path) -> dict:
+    return json.loads((out / "summary.json").read_text())
+
+
+def killed_and_resumed(tmp_path: Path, case: str, fp: int):
+    """(uninterrupted run, run killed after its first checkpoint and resumed); both directories."""
+    scene, sets, steps, every = KILL_CASES[case]
+    args = ["--fp", str(fp), "--steps", str(steps), "--checkpoint-every", str(every),
+            *[a for s in sets for a in ("--set", s)]]
+    reference, victim = tmp_path / "reference", tmp_path / "victim"
+    ref = cli([str(scene)], reference, *args)
+    run = cli([str(scene)], victim, *args)
+    first = victim / checkpoint.FOLDER / f"step_{every:09d}.npz"
+    end = time.monotonic() + 600
+    while not first.exists() and run.poll() is None and time.monotonic() < end:
+        time.sleep(0.02)
+    run.send_signal(signal.SIGKILL)
+    run.communicate(timeout=60)
+    assert summary(victim)["status"] == "running", "the run ended before it could be killed mid-run"
+    assert summary(victim)["steps"] < steps
+    _, err = ref.communicate(timeout=600)
+    assert ref.returncode == 0, err[-2000:]
+    resumed = cli(["--resume", str(victim)], None)
+    _, err = resumed.communicate(timeout=600)
+    assert resumed.returncode == 0, err[-2000:]
+    return reference, victim
+
+
+def assert_same_run(reference: Path, victim: Path) -> None:
+    assert (reference / "timeseries.csv").read_bytes() == (victim / "timeseries.csv").read_bytes()
+    with np.load(reference / "particles.npz") as a, np.load(victim / "particles.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for key in a.files:
+            assert a[key].dtype == b[key].dtype and np.array_equal(a[key], b[key]), key
+    with np.load(reference / "frames.npz") as a, np.load(victim / "frames.npz") as b:
+        assert all(np.array_equal(a[k], b[k]) for k in a.files)
+    timing = {"wall_seconds", "mlups"}
+    a, b = summary(reference), summary(victim)
+    assert {k: v for k, v in a.items() if k not in timing} == {k: v for k, v in b.items() if k not in timing}
+    assert b["status"] == "ok"
+    import imageio_ffmpeg
+
+    frames = len(np.load(reference / "frames.npz")["step"])
+    assert imageio_ffmpeg.count_frames_and_secs(str(victim / "animation.mp4"))[0] == frames
+
+
+def test_killed_sediment_run_resumes_bit_identical(tmp_path):
+    assert_same_run(*killed_and_resumed(tmp_path, "sediment", 32))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", sorted(KILL_CASES))
+@pytest.mark.parametrize("fp", [32, 64])
+def test_killed_runs_resume_bit_identical(tmp_path, case, fp):
+    assert_same_run(*killed_and_resumed(tmp_path, case, fp))
+
+
+# -- in-process: refusals, extension ------------------------------------------------------
+REFUSALS = [  # (change, words of the one-line error)
+    ("scene", ["scene file", "changed since the checkpoint"]),
+    ("set", ["--set tau=0.9", "differs from the run's tau=0.8"]),
+    ("fp", ["--fp", "drop --fp"]),
+    ("out", ["drop --out"]),
+    ("steps", ["--steps 30", "the checkpoint is at step 60"]),
+]
+
+
+def test_resume_refuses_changes_then_extends_a_finished_run(tmp_path, capsys):
+    """One closed-box run (the in-process Simulations cost a compile each), then: every refused
+    change leaves it untouched; resuming it to 100 steps gives the rows of one 100-step run."""
+    from taichi_lbmdem.cli import main
+
+    scene = tmp_path / "box.py"
+    scene.write_text(CLOSED_BOX.read_text())
+    out = tmp_path / "run"
+    sets = ["--set", "output_every=10"]
+    code, err = run_cli([str(scene), "--out", str(out), "--steps", "60", "--checkpoint-every", "20", "--quiet",
+                         *sets], capsys)
+    assert code == 0, err
+    assert sorted(p.name for p in (out / checkpoint.FOLDER).iterdir()) == ["step_000000040.npz",
+                                                                          "step_000000060.npz"]
+    original = scene.read_text()
+    for change, words in REFUSALS:
+        args = ["--resume", str(out), "--steps", "80"]
+        if change == "scene":
+            scene.write_text(original.replace("lid: float = 0.05", "lid: float = 0.06"))
+        elif change == "set":
+            args += ["--set", "tau=0.9"]
+        elif change == "fp":
+            args += ["--fp", str(96 - FP)]
+        elif change == "out":
+            args += ["--out", str(tmp_path / "elsewhere")]
+        elif change == "steps":
+            args[-1] = "30"
+        code = main(args)
+        line = one_error_line(capsys.readouterr().err)
+        assert code == 2 and all(w in line for w in words), (change, line)
+        assert summary(out)["steps"] == 60
+        scene.write_text(original)
+
+    code, err = run_cli(["--resume", str(out), "--steps", "100", "--quiet"], capsys)
+    assert code == 0, err
+    rows = (out / "timeseries.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in rows[1:]] == [str(s) for s in range(0, 101, 10)]
+    assert summary(out)["steps"] == 100 and summary(out)["status"] == "ok"
+    longer = tmp_path / "longer"
+    code, err = run_cli([str(scene), "--out", str(longer), "--steps", "100", "--quiet", *sets], capsys)
+    assert code == 0, err
+    # the session may run more than one thread (module docstring): equal to round-off
+    a = np.loadtxt(out / "timeseries.csv", delimiter=",", skiprows=1)
+    b = np.loadtxt(longer / "timeseries.csv", delimiter=",", skiprows=1)
+    assert np.allclose(a, b, rtol=1e-5 if FP == 32 else 1e-12, atol=0)
+
+    for old in (out / checkpoint.FOLDER).iterdir():
+        old.unlink()
+    code, err = run_cli(["--resume", str(out)], capsys)
+    assert code == 2 and "no readable checkpoint" in one_error_line(err)
