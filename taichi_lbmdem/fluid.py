@@ -398,6 +398,13 @@ class FluidModel:
         self.surface_tick = ti.field(ti.i32, shape=())
         self.n_surface = ti.field(ti.i32, shape=())
         self.surface_capacity = int(surface_capacity)
+        # per entry of the special-node loop (static nodes, then the discs' listed nodes): the
+        # mass its closure created and the body it is booked to (-1: none), summed per body after
+        # the loop in the entries' order on a CPU, so that the sum does not depend on threads
+        entries = max(self.n_special, 1) + max(self.surface_capacity, 1)
+        self.closure_mass = ti.field(float, shape=entries)
+        self.closure_body = ti.field(ti.i32, shape=entries)
+        self.ordered_sums = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
         # lane blocks (x, j) whose moments the force scheme reads this step (1) or not (0)
         self.moment_blocks = ti.field(ti.u8, shape=(self.nx, self.blocks) if self.record_moments else (1, 1))
 
@@ -595,9 +602,10 @@ class FluidModel:
         return g, unknown, blocked, from_face
 
     @ti.func
-    def update_node(self, f: ti.template(), b_in: int, x: int, y: int, body: int, drho: ti.template(),
+    def update_node(self, f: ti.template(), b_in: int, x: int, y: int, body: int, entry: int, drho: ti.template(),
                     vel: ti.template(), pi: ti.template()):
-        """Pull, close unknown directions, collide, store: any node, at any position.
+        """Pull, close unknown directions, collide, store: any node, at any position; ``entry``
+        is its place in the special-node loop, where its closure mass is booked.
 
         Unknown directions: from a bounce-back disc's solid node, the interpolated bounce-back on
         that link (:meth:`bounce_back_links`); the rest (wall faces, obstacles, Inamuro wall
@@ -647,7 +655,7 @@ class FluidModel:
             for i in ti.static(range(Q)):
                 surplus += replaced[i] * (closed[i] - g[i]) - blocked[i] * g_here[OPP[i]]
             if body >= 0:
-                ti.atomic_add(self.body_mass[body], surplus)
+                self.book_closure_mass(entry, body, surplus)
             g = closed
         out, drho_node, u = self.collision.collide(g, tm.vec2(self.force))
         self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
@@ -745,7 +753,7 @@ class FluidModel:
         return g, unknown
 
     @ti.func
-    def update_psm_node(self, f: ti.template(), b_in: int, x: int, y: int, p: int, fraction: float,
+    def update_psm_node(self, f: ti.template(), b_in: int, x: int, y: int, p: int, fraction: float, entry: int,
                         drho: ti.template(), vel: ti.template(), pi: ti.template()):
         """A node whose cell disc p covers by ``fraction``: the partially saturated collision of
         Noble & Torczynski (1998),
@@ -766,7 +774,7 @@ class FluidModel:
             surplus = 0.0
             for i in ti.static(range(Q)):
                 surplus += unknown[i] * (closed[i] - g[i]) - blocked[i] * g_here[OPP[i]]
-            ti.atomic_add(self.body_mass[WallBody.FACES], surplus)
+            self.book_closure_mass(entry, WallBody.FACES, surplus)
             g = closed
         out, drho_node, u = self.collision.collide(g, tm.vec2(self.force))
         weight = psm_weight(fraction, ti.static(self.cfg.tau))
@@ -814,6 +822,7 @@ class FluidModel:
         """Domain edges and static wall nodes (listed once at set-up), then the moving discs'
         boundary nodes (listed each step by the coupling): one loop, so the closure is compiled once."""
         for n in range(self.n_special + self.n_surface[None]):
+            self.closure_body[n] = -1
             node = ti.Vector([0, 0])
             if n < self.n_special:
                 node = self.special_nodes[n]
@@ -826,18 +835,36 @@ class FluidModel:
             elif n >= self.n_special:
                 k = n - self.n_special
                 if ti.static(self.psm):
-                    self.update_psm_node(f, b_in, x, y, self.surface_owner[k], self.surface_fraction[k], drho, vel, pi)
+                    self.update_psm_node(f, b_in, x, y, self.surface_owner[k], self.surface_fraction[k], n,
+                                         drho, vel, pi)
                 else:
-                    self.update_node(f, b_in, x, y, WallBody.DISCS + self.surface_owner[k], drho, vel, pi)
+                    self.update_node(f, b_in, x, y, WallBody.DISCS + self.surface_owner[k], n, drho, vel, pi)
             elif not self.moving_wall_node(x, y):  # those are in the second list
                 if ti.static(self.psm):
                     if self.static_fraction[x, y] > 0.0:
                         self.update_psm_node(f, b_in, x, y, self.static_fraction_owner[x, y],
-                                             self.static_fraction[x, y], drho, vel, pi)
+                                             self.static_fraction[x, y], n, drho, vel, pi)
                     else:
-                        self.update_node(f, b_in, x, y, self.special_body[n], drho, vel, pi)
+                        self.update_node(f, b_in, x, y, self.special_body[n], n, drho, vel, pi)
                 else:
-                    self.update_node(f, b_in, x, y, self.special_body[n], drho, vel, pi)
+                    self.update_node(f, b_in, x, y, self.special_body[n], n, drho, vel, pi)
+        self.sum_closure_mass()
+
+    @ti.func
+    def book_closure_mass(self, entry: int, body: int, surplus: float):
+        self.closure_mass[entry] = surplus
+        self.closure_body[entry] = body
+
+    @ti.func
+    def sum_closure_mass(self):
+        """Each wall body's closure mass, the sum of its entries' (:meth:`update_node`): in the
+        entries' order on a CPU (one thread: a few thousand additions), so that a run repeats bit
+        for bit whatever the thread count; with atomic additions on a GPU, whose order varies."""
+        ti.loop_config(serialize=ti.static(self.ordered_sums))
+        for n in range(self.n_special + self.n_surface[None]):
+            body = self.closure_body[n]
+            if body >= 0:
+                self.body_mass[body] += self.closure_mass[n]
 
     @ti.func
     def return_wall_mass(self, f: ti.template(), b_out: int):

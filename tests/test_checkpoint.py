@@ -3,9 +3,9 @@ writes the same timeseries.csv and particles.npz, bit for bit, as the run never 
 summary.json the same apart from wall times; resuming with a changed scene file or parameters
 is refused in one line.
 
-The kill tests run the CLI in subprocesses with one Taichi thread: with more, the step's
-parallel float reductions (atomic additions) sum in a varying order, and two runs of the same
-command differ in the last bits (README, "Checkpoints and resume").
+The kill tests run the CLI in subprocesses with two Taichi threads: on a CPU the step sums
+the walls' closure mass in a fixed order (FluidModel.sum_closure_mass), so a run repeats bit for
+bit whatever the thread count (README, "Checkpoints and resume").
 """
 
 import json
@@ -40,7 +40,7 @@ def cli(scene_or_resume: list[str], out: Path | None, *args: str) -> subprocess.
     command = [sys.executable, "-m", "taichi_lbmdem", *scene_or_resume, "--quiet", *args]
     if out is not None:
         command += ["--out", str(out)]
-    return subprocess.Popen(command, env=worker_env(1), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(command, env=worker_env(2), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def summary(out: Path) -> dict:
