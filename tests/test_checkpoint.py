@@ -3,9 +3,10 @@ writes the same timeseries.csv and particles.npz, bit for bit, as the run never 
 summary.json the same apart from wall times; resuming with a changed scene file or parameters
 is refused in one line.
 
-The kill tests run the CLI in subprocesses with two Taichi threads: on a CPU the step sums
+The slow kill tests run the CLI in subprocesses with two Taichi threads: on a CPU the step sums
 the walls' closure mass in a fixed order (FluidModel.sum_closure_mass), so a run repeats bit for
-bit whatever the thread count (README, "Checkpoints and resume").
+bit whatever the thread count (README, "Checkpoints and resume"). The default one runs on one
+thread, which the suite's other worker leaves it.
 """
 
 import json
@@ -36,25 +37,25 @@ KILL_CASES = {
 }
 
 
-def cli(scene_or_resume: list[str], out: Path | None, *args: str) -> subprocess.Popen:
+def cli(scene_or_resume: list[str], out: Path | None, *args: str, threads: int = 2) -> subprocess.Popen:
     command = [sys.executable, "-m", "taichi_lbmdem", *scene_or_resume, "--quiet", *args]
     if out is not None:
         command += ["--out", str(out)]
-    return subprocess.Popen(command, env=worker_env(2), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    return subprocess.Popen(command, env=worker_env(threads), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
 def summary(out: Path) -> dict:
     return json.loads((out / "summary.json").read_text())
 
 
-def killed_and_resumed(tmp_path: Path, case: str, fp: int):
+def killed_and_resumed(tmp_path: Path, case: str, fp: int, threads: int = 2):
     """(uninterrupted run, run killed after its first checkpoint and resumed); both directories."""
     scene, sets, steps, every = KILL_CASES[case]
     args = ["--fp", str(fp), "--steps", str(steps), "--checkpoint-every", str(every),
             *[a for s in sets for a in ("--set", s)]]
     reference, victim = tmp_path / "reference", tmp_path / "victim"
-    ref = cli([str(scene)], reference, *args)
-    run = cli([str(scene)], victim, *args)
+    ref = cli([str(scene)], reference, *args, threads=threads)
+    run = cli([str(scene)], victim, *args, threads=threads)
     first = victim / checkpoint.FOLDER / f"step_{every:09d}.npz"
     end = time.monotonic() + 600
     while not first.exists() and run.poll() is None and time.monotonic() < end:
@@ -65,7 +66,7 @@ def killed_and_resumed(tmp_path: Path, case: str, fp: int):
     assert summary(victim)["steps"] < steps
     _, err = ref.communicate(timeout=600)
     assert ref.returncode == 0, err[-2000:]
-    resumed = cli(["--resume", str(victim)], None)
+    resumed = cli(["--resume", str(victim)], None, threads=threads)
     _, err = resumed.communicate(timeout=600)
     assert resumed.returncode == 0, err[-2000:]
     return reference, victim
@@ -90,7 +91,7 @@ def assert_same_run(reference: Path, victim: Path) -> None:
 
 
 def test_killed_sediment_run_resumes_bit_identical(tmp_path):
-    assert_same_run(*killed_and_resumed(tmp_path, "sediment", 32))
+    assert_same_run(*killed_and_resumed(tmp_path, "sediment", 32, threads=1))
 
 
 @pytest.mark.slow
