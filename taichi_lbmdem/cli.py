@@ -109,7 +109,13 @@ def _resume(args) -> int:
     for flag, given in (("--out", args.out), ("--overwrite", args.overwrite), ("--gui", args.gui)):
         if given:
             raise ConfigError(f"--resume continues the run in its own directory; drop {flag}")
+    from .output import live_writer
+
     path = checkpoint.latest(args.resume)
+    writer = live_writer(args.resume)
+    if writer is not None:
+        raise ConfigError(f"--resume {args.resume}: its run is still going (process {writer}); "
+                          "stop it or let it end first")
     meta = checkpoint.read_meta(path)
     scene_file = meta.get("scene_file")
     if not scene_file:

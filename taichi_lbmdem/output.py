@@ -12,6 +12,7 @@
   ("running", then "ok", "diverged", "interrupted" or "failed"), ``message`` (why it stopped, if
   not ok), ``signal`` (the signal that interrupted it) and the scene's final diagnostics. Every
   exit after the first write ends the status in one of the four.
+- ``running.pid``: "<pid> <host>" of the process writing the run, while it runs.
 - ``checkpoints/step_<step>.npz``: the newest two checkpoints (checkpoint.py), from which
   ``--resume`` continues the run; the files above are then cut back to the checkpoint's step and
   appended to.
@@ -24,6 +25,7 @@ import json
 import math
 import os
 import shutil
+import socket
 from pathlib import Path
 
 import numpy as np
@@ -53,7 +55,9 @@ def _jsonable(value):
 
 #: Files and folders a run writes into its directory; --overwrite removes these (and only these).
 RUN_FILES = ("params.json", "summary.json", "timeseries.csv", "particles.npz", "frames.npz", "animation.mp4",
-             "fluid.pvd", "discs.pvd", "vtk", "imgui.ini", "checkpoints")
+             "fluid.pvd", "discs.pvd", "vtk", "imgui.ini", "checkpoints", "running.pid")
+#: Holds "<pid> <host>" of the process writing the run while it runs; removed when it ends.
+WRITER_FILE = "running.pid"
 RUN_PATTERNS = ("screenshot_*.png", "*.tmp", "*.tmp.*")
 
 
@@ -104,6 +108,7 @@ class RunDirectory:
         except OSError as exc:
             raise ConfigError(f"--out {self.path}: folder is not writable ({exc.strerror}); "
                               "choose another with --out DIR") from None
+        (self.path / WRITER_FILE).write_text(f"{os.getpid()} {socket.gethostname()}\n")
         self.columns = BASE_COLUMNS + list(diagnostic_names) + TAIL_COLUMNS
         self.summary: dict = {}
         self.last_row_step: int | None = None
@@ -176,6 +181,26 @@ class RunDirectory:
                 self._csv_file.close()
             except OSError:  # the last buffered row found no room (a full disk); the rest is on disk
                 pass
+        (self.path / WRITER_FILE).unlink(missing_ok=True)
+
+
+def live_writer(path: str | os.PathLike) -> int | None:
+    """The process id of a process on this host still writing the run in ``path``, if any (a
+    killed run leaves its running.pid behind, naming a process that is gone)."""
+    try:
+        pid_text, host = (Path(path) / WRITER_FILE).read_text().split()
+        pid = int(pid_text)
+    except (OSError, ValueError):
+        return None
+    if host != socket.gethostname() or pid == os.getpid():
+        return None
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return None
+    except PermissionError:  # alive, another user's
+        return pid
+    return pid
 
 
 def _json_text(data: dict) -> str:

@@ -11,6 +11,7 @@ thread, which the suite's other worker leaves it.
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -108,6 +109,7 @@ REFUSALS = [  # (change, words of the one-line error)
     ("fp", ["--fp", "drop --fp"]),
     ("out", ["drop --out"]),
     ("steps", ["--steps 30", "the checkpoint is at step 60"]),
+    ("alive", ["still going", "stop it or let it end first"]),
 ]
 
 
@@ -138,7 +140,14 @@ def test_resume_refuses_changes_then_extends_a_finished_run(tmp_path, capsys):
             args += ["--out", str(tmp_path / "elsewhere")]
         elif change == "steps":
             args[-1] = "30"
+        elif change == "alive":  # a live process named as the run's writer
+            other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+            (out / "running.pid").write_text(f"{other.pid} {socket.gethostname()}\n")
         code = main(args)
+        if change == "alive":
+            other.kill()
+            other.wait()
+            (out / "running.pid").unlink()
         line = one_error_line(capsys.readouterr().err)
         assert code == 2 and all(w in line for w in words), (change, line)
         assert summary(out)["steps"] == 60
