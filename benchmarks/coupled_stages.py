@@ -72,32 +72,31 @@ def stage_times(scene_name: str, warmup: int, repeats: int, coupling_kind: str =
     sim = Simulation(scene)
     sim.advance(warmup)
     model, coupling, state = sim.model, sim.coupling, sim.state
-    fields = (state.drho, state.velocity, state.pi)
-    surfaces = model.n_surface[None]
+    surfaces = state.n_surface[None]
 
     def fluid_only():
-        model.n_surface[None] = 0
-        model._step(state.f, state.parity, *fields)
+        state.n_surface[None] = 0
+        model._step(state, state.parity)
 
     def fluid_with_surfaces():
-        model.n_surface[None] = surfaces
-        model._step(state.f, state.parity, *fields)
+        state.n_surface[None] = surfaces
+        model._step(state, state.parity)
 
     results = {
         "coupled_step": time_call(lambda: coupling.step(state), repeats, ti.sync),
-        "reconstruct": time_call(coupling.reconstruct_stage, repeats, ti.sync),
-        "moment_requests": time_call(lambda: (coupling.request_moments_stage(1), coupling.request_moments_stage(0)),
+        "reconstruct": time_call(lambda: coupling.reconstruct_stage(state), repeats, ti.sync),
+        "moment_requests": time_call(lambda: (coupling.request_moments_stage(state, 1), coupling.request_moments_stage(state, 0)),
                                      repeats, ti.sync),
     }
-    coupling.request_moments_stage(1)  # the LBM records the moments near the discs, as in the coupled step
-    marked = model.moment_blocks.to_numpy()[1:-1, 1:-1]  # the lane blocks the vector loop handles
+    coupling.request_moments_stage(state, 1)  # the LBM records the moments near the discs, as in the coupled step
+    marked = state.moment_blocks.to_numpy()[1:-1, 1:-1]  # the lane blocks the vector loop handles
     results["lbm"] = time_call(fluid_only, repeats, ti.sync)
     results["disc_surfaces"] = time_call(fluid_with_surfaces, repeats, ti.sync) - results["lbm"]
-    results["stress"] = time_call(lambda: coupling.stress_stage(*fields), repeats, ti.sync)
-    coupling.request_moments_stage(0)
+    results["stress"] = time_call(lambda: coupling.stress_stage(state), repeats, ti.sync)
+    coupling.request_moments_stage(state, 0)
     results.update(fused_tasks(lambda: coupling.step(state), repeats))
     results["dem"] = time_call(sim.particles.advance, repeats, ti.sync)
-    model.n_surface[None] = surfaces
+    state.n_surface[None] = surfaces
     return {
         "scene": scene_name,
         "coupling": coupling_kind,
@@ -109,7 +108,7 @@ def stage_times(scene_name: str, warmup: int, repeats: int, coupling_kind: str =
         "stress_points": coupling.forces.config.points if coupling_kind == "inamuro" else 0,
         # which physics the scene switched on: the stages that exist for it
         "physics": {
-            "fixed_grains_static": int(sim.particles.fixed_np.sum()),
+            "fixed_grains_static": int(sim.particles.props.fixed_np.sum()),
             "discs_reconstructed": coupling.mobile.size,
             "discs_stress_integrated": coupling.measured.size,
             "gravity_buoyancy": sim.particles.has_body_force,

@@ -47,7 +47,7 @@ def total_momentum(sim) -> tuple[np.ndarray, np.ndarray]:
 
     fluid = np.einsum("ixy,ia->a", sim.state.populations(), C.astype(np.float64))
     snap = sim.particles.snapshot()
-    mass = sim.particles.mass_np
+    mass = sim.particles.props.mass_np
     discs = np.array([np.sum(mass * snap["vx"]), np.sum(mass * snap["vy"])])
     return fluid, discs
 

@@ -206,7 +206,7 @@ def case_drag(cfg: dict) -> dict:
     compile_first(sim)
     clock = Clock()
     clock.chunks(sim.advance, steps - 1)
-    force = float(sim.particles.f_hydro.to_numpy()[0, 0])
+    force = float(sim.particles.state.f_hydro.to_numpy()[0, 0])
     clock.extra(sim.advance)
     ref = dp * n
     return {"measured": force, "reference": ref, "error": abs(force / ref - 1.0), "steps": steps, "nodes": n * n,
@@ -240,7 +240,7 @@ def case_settling(cfg: dict) -> dict:
     speeds = []
     while sim.step_count < warm + 4 * sample:
         sim.advance(min(every, warm + 4 * sample - sim.step_count))
-        speeds.append(-float(sim.particles.vel.to_numpy()[0, 1]))
+        speeds.append(-float(sim.particles.state.vel.to_numpy()[0, 1]))
     steps = warm + 4 * sample
     clock.extra(sim.advance)
     faxen = (rho_s - 1.0) * g * math.pi * a**2 / (faxen_drag_coefficient(a, gap / 2) * nu)
@@ -274,7 +274,7 @@ def case_shear(cfg: dict) -> dict:
     steps = int(round(3000 * s * s))
     clock.chunks(sim.advance, steps - 1)
     gamma = 2 * velocity / height
-    ratio = float(sim.particles.omega.to_numpy()[0]) / (-gamma / 2)
+    ratio = float(sim.particles.state.omega.to_numpy()[0]) / (-gamma / 2)
     clock.extra(sim.advance)
     # error against the Richardson reference is filled in by the parent; against gamma/2 here
     return {"measured": ratio, "reference": None, "error": None, "error_vs_half_gamma": abs(ratio - 1.0),

@@ -444,7 +444,7 @@ def settling_run(point) -> dict:
     scene = settling_scene(tau, ga, op)
     sim = Simulation(scene)
     nu = (tau - 0.5) / 3.0
-    y0 = float(sim.particles.pos.to_numpy()[0, 1])
+    y0 = float(sim.particles.state.pos.to_numpy()[0, 1])
     track, cls, message, terminal = [], "stable", "", False
     while sim.step_count < max_steps:
         sim.advance(100)
@@ -453,8 +453,8 @@ def settling_run(point) -> dict:
         except DivergenceError as exc:
             cls, message = "guard:" + guard_kind(str(exc)), str(exc)
             break
-        y = float(sim.particles.pos.to_numpy()[0, 1])
-        v = -float(sim.particles.vel.to_numpy()[0, 1])
+        y = float(sim.particles.state.pos.to_numpy()[0, 1])
+        v = -float(sim.particles.state.vel.to_numpy()[0, 1])
         track.append((y, v))
         back = [vv for yy, vv in track if yy >= y + SETTLING_D]  # the speed one diameter higher up
         if y0 - y > 4 * SETTLING_D and back and abs(v - back[-1]) < TERMINAL_CHANGE * v:
@@ -526,11 +526,11 @@ def impact_restitution(ps, h: float, v: float, radius: float, t_c: float) -> tup
     y0 = radius + 0.5 * v
 
     def reset():  # a clean start: no contact history, no remembered acceleration
-        for field in (ps.acc_prev, ps.alpha_prev, ps.f_contact, ps.t_contact):
+        for field in (ps.state.acc_prev, ps.state.alpha_prev, ps.state.f_contact, ps.state.t_contact):
             field.fill(0.0)
         ps.set_state(x=[10.0], y=[10.0], vx=[0.0], vy=[0.0], omega=[0.0])
         ps._advance(2, 0.01)  # out of contact: the wall's slot is dropped
-        for field in (ps.acc_prev, ps.alpha_prev, ps.f_contact, ps.t_contact):
+        for field in (ps.state.acc_prev, ps.state.alpha_prev, ps.state.f_contact, ps.state.t_contact):
             field.fill(0.0)
 
     reset()
@@ -566,7 +566,7 @@ def section_dem(args) -> None:
             ps = ParticleSystem([10.0], [R + 1.0], [2 * R], [rho], nx=20, ny=20, walls=("left", "right", "bottom", "top"),
                                 contact=contact)
             law = ps.dem.law
-            m = float(ps.mass_np[0])
+            m = float(ps.props.mass_np[0])
             t_c = law.contact_time(m)
             omega_n = math.sqrt(k / m)
             # the constructor's answer at the edge: substeps just below the safe minimum is refused
@@ -656,8 +656,8 @@ def density_scene(ratio: float, steps: int, g: float = 1e-5):
     scene = Scene("density", nx, ny, 1.0, steps=steps, walls={f: Wall() for f in Face}, output_every=100)
     y0 = 25.0 if ratio < 1 else 55.0
     scene.add_particles([20.0], [y0], [10.0], [ratio], gravity=(0.0, -g))
-    scene.add_diagnostic("disc_vy", lambda sim: float(sim.particles.vel.to_numpy()[0, 1]))
-    scene.add_diagnostic("disc_y", lambda sim: float(sim.particles.pos.to_numpy()[0, 1]))
+    scene.add_diagnostic("disc_vy", lambda sim: float(sim.particles.state.vel.to_numpy()[0, 1]))
+    scene.add_diagnostic("disc_y", lambda sim: float(sim.particles.state.pos.to_numpy()[0, 1]))
     return scene
 
 
@@ -744,7 +744,7 @@ def section_speed(args) -> None:
         worst_ratio, rho_min, blew = 0.0, 1.0, False
         for _ in range(10):
             sim.advance(20)
-            vx = float(sim.particles.vel.to_numpy()[0, 0])
+            vx = float(sim.particles.state.vel.to_numpy()[0, 0])
             umax = sim.max_speed()
             if not (math.isfinite(vx) and math.isfinite(umax)):
                 blew = True
@@ -800,11 +800,11 @@ def gap_run(partner: str, tau: float = 0.8, radius: float = 5.0, v: float = 0.00
     rows = []
     for step in range(2400):
         sim.advance(1)
-        p = sim.particles.pos.to_numpy()
-        vel = sim.particles.vel.to_numpy()
+        p = sim.particles.state.pos.to_numpy()
+        vel = sim.particles.state.vel.to_numpy()
         gap = p[0, 1] - radius if partner == "wall" else p[0, 1] - p[1, 1] - 2 * radius
-        fh = float(sim.particles.f_hydro.to_numpy()[0, 1])
-        fc = float(sim.particles.f_contact.to_numpy()[0, 1])
+        fh = float(sim.particles.state.f_hydro.to_numpy()[0, 1])
+        fc = float(sim.particles.state.f_contact.to_numpy()[0, 1])
         u = -float(vel[0, 1])
         lub = 3 * math.sqrt(2) * math.pi * nu * u * (r_eff / max(gap, 1e-3)) ** 1.5
         rows.append({"partner": partner, "step": step + 1, "gap": gap, "approach_speed": u, "f_hydro": fh,
@@ -847,7 +847,7 @@ def fixed_disc_drag(n: int, diameter: float, dp: float, steps: int, tau: float =
                         stress=SurfaceStressConfig(points=400))
     sim = Simulation(scene)
     sim.advance(steps)
-    return float(sim.particles.f_hydro.to_numpy()[0, 0]), float(sim.velocity()[..., 0].mean())
+    return float(sim.particles.state.f_hydro.to_numpy()[0, 0]), float(sim.velocity()[..., 0].mean())
 
 
 def drummond_tahir(c: float) -> float:

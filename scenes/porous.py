@@ -134,7 +134,7 @@ def build(p: Params) -> Scene:
     scene.keep("path_peaks", peak)
 
     def unwrapped_x(sim) -> np.ndarray:
-        now = sim.particles.pos.to_numpy()[:n_fines, 0].astype(np.float64)
+        now = sim.particles.state.pos.to_numpy()[:n_fines, 0].astype(np.float64)
         jump = now - track["last"]
         track["shift"] -= p.nx * np.round(jump / p.nx)  # a fine that crossed the period
         track["last"] = now

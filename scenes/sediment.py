@@ -120,7 +120,7 @@ def build(p: Params) -> Scene:
     top_wall = p.ny - 1
 
     def discs(sim):
-        pos = sim.particles.pos.to_numpy().astype(np.float64)
+        pos = sim.particles.state.pos.to_numpy().astype(np.float64)
         return pos[:, 0], pos[:, 1]
 
     def bed_height(sim) -> float:
@@ -143,8 +143,8 @@ def build(p: Params) -> Scene:
         return float(0.5 * (heights[0] + heights[2]) - heights[1])
 
     def kinetic_energy(sim) -> float:
-        v = sim.particles.vel.to_numpy().astype(np.float64)
-        w = sim.particles.omega.to_numpy().astype(np.float64)
+        v = sim.particles.state.vel.to_numpy().astype(np.float64)
+        w = sim.particles.state.omega.to_numpy().astype(np.float64)
         return float(0.5 * (mass * (v**2).sum(axis=1)).sum() + 0.5 * (inertia * w**2).sum())
 
     scene.add_diagnostic("bed_height", bed_height)
@@ -152,7 +152,7 @@ def build(p: Params) -> Scene:
     scene.add_diagnostic("lower_porosity", lower_porosity)
     scene.add_diagnostic("bed_sag", bed_sag)
     scene.add_diagnostic("particle_kinetic_energy", kinetic_energy)
-    scene.add_diagnostic("mean_settling_speed", lambda sim: float(-sim.particles.vel.to_numpy()[:, 1].mean()))
+    scene.add_diagnostic("mean_settling_speed", lambda sim: float(-sim.particles.state.vel.to_numpy()[:, 1].mean()))
     area = float(np.pi * (radius**2).sum() / (p.nx - 1) / (p.ny - 1))
     scene.on_finish(lambda sim: {"particles": len(d), "solid_area_fraction": area})
     return scene

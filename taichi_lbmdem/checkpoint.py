@@ -3,7 +3,7 @@
 A checkpoint is ``RUN_DIR/checkpoints/step_<step>.npz``, written atomically; the newest
 :data:`KEEP` are kept. It holds:
 
-- every Taichi field of the simulation's objects (fluid model and state, discs, DEM, coupling):
+- every Taichi field of the simulation's objects (fluid model and state, disc properties and state, DEM, coupling):
   populations of both buffers, node types and owners, surface-node lists, moment blocks, the
   runtime pressure drop, disc positions, velocities, forces, the DEM contact history, ...
 - the plain numbers and NumPy arrays those objects keep in Python (the buffer parity, the step
@@ -33,7 +33,7 @@ from .output import atomic_write
 
 log = logging.getLogger(__name__)
 
-VERSION = 1
+VERSION = 2  # 2: node geometry in the fluid state, discs split into properties and state
 FOLDER = "checkpoints"
 KEEP = 2
 #: The objects of a Simulation that hold its state; the walk starts at these attributes.

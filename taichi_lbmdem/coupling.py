@@ -36,7 +36,7 @@ Nodes that change type (bounce-back and Inamuro; PSM has none). A covered node k
 the populations it had, frozen (:meth:`Coupling.hold_covered`), so its mass and momentum stay
 in the books (Simulation.mass, Simulation.fluid_momentum count it). When the disc uncovers it,
 the node restarts from f^eq(rho_held, u_sl) and the momentum difference, j_held - rho_held u_sl,
-goes to the disc (:attr:`Coupling.exchange`). The closure's mass surplus at a disc's boundary
+goes to the disc (FluidState.exchange). The closure's mass surplus at a disc's boundary
 (Inamuro: created minus dropped populations; bounce-back: the moving-wall term) is booked to the
 disc and returned after the fluid step as an equilibrium increment at u_sl, the disc paying its
 momentum. With bounce-back this makes the classic link exchange (f*_o + f_i) c_o plus the
@@ -136,7 +136,7 @@ class Coupling:
         spare = particles.capacity - particles.n  # discs added later are mobile and measured
         self.mobile = IndexList(mobile, spare)
         self.measured = IndexList(measured, spare)
-        radii = particles.radius.to_numpy()[mobile] if len(mobile) else np.zeros(1)
+        radii = particles.props.radius.to_numpy()[mobile] if len(mobile) else np.zeros(1)
         # half-widths of the box of a disc's nodes (its covered radius) and of the box they can
         # have occupied at the last step (plus one node of motion: the Mach guard keeps |u| < 1)
         reach = COVER_OFFSET[self.kind] if self.holds_fluid else 0.7072  # a PSM cell's half diagonal
@@ -147,29 +147,7 @@ class Coupling:
         self.domain = fluid.domain
         self.nx, self.ny = fluid.nx, fluid.ny
         self.periodic_x, self.periodic_y = fluid.periodic_x, fluid.periodic_y
-        self.static_type = ti.field(ti.u8, shape=(self.nx, self.ny))
-        self.static_owner = ti.field(ti.i32, shape=(self.nx, self.ny))
-        self.static_type.from_numpy(fluid.static_types)
-        self.static_owner.from_numpy(fluid.static_owner)
-        # the node types before this step's reconstruction, valid where seen == tick, and the
-        # step at which a node's transition was last booked
-        self.tick = ti.field(ti.i32, shape=())
-        self.prev_type = ti.field(ti.u8, shape=(self.nx, self.ny))
-        self.prev_owner = ti.field(ti.i32, shape=(self.nx, self.ny))
-        self.seen = ti.field(ti.i32, shape=(self.nx, self.ny))
-        self.booked = ti.field(ti.i32, shape=(self.nx, self.ny))
-        # per disc: the momentum its uncovered nodes took this step, and its solid nodes (the
-        # body force's share under bounce-back: fixed grains counted once, mobile discs each step)
-        self.exchange = ti.Vector.field(2, float, shape=particles.capacity)
-        self.solid_nodes = ti.field(ti.i32, shape=particles.capacity)
-        owners = fluid.static_owner[fluid.static_types == NodeType.SOLID]
-        self.solid_nodes.from_numpy(np.bincount(owners[owners >= 0], minlength=particles.capacity)
-                                    [: particles.capacity].astype(np.int32))
-        # the covered nodes inside the mobile discs (they hold the fluid they covered), listed each step
-        all_radii = np.append(radii, np.full(spare, radii.max()))
-        self.interior_capacity = int(sum(math.pi * (r + 1.5) ** 2 for r in all_radii)) + 16
-        self.interior_nodes = ti.Vector.field(2, ti.i32, shape=self.interior_capacity)
-        self.n_interior = ti.field(ti.i32, shape=())
+        self.interior_capacity = fluid.layout.interior_capacity
         # Per-disc loops are short: on a CPU one thread avoids a thread-pool barrier per loop
         # (the same rule as the DEM's schedule); on a GPU they run in parallel.
         self.serial = particles.serial
@@ -184,7 +162,7 @@ class Coupling:
         """Node (a, b) of a box of half-width ``half`` around disc p, wrapped across periodic
         faces; valid=False outside the box's part that mobile discs may change (the wall faces
         own the edge rows)."""
-        centre = self.particles.pos[p]
+        centre = self.particles.state.pos[p]
         x, y, valid, _ = self.domain.wrap_node(int(ti.floor(centre[0])) - half + a,
                                                int(ti.floor(centre[1])) - half + b)
         if ti.static(not self.periodic_x):
@@ -195,57 +173,56 @@ class Coupling:
 
     @ti.func
     def offset_from(self, p: int, x: float, y: float) -> tm.vec2:
-        return self.domain.min_image(tm.vec2(x, y) - self.particles.pos[p])
+        return self.domain.min_image(tm.vec2(x, y) - self.particles.state.pos[p])
 
     # ---------------------------------------------------------------- reconstruction
     @ti.func
-    def forget(self, x: int, y: int):
+    def forget(self, s: ti.template(), x: int, y: int):
         """Back to the static geometry's node type and owner."""
-        self.fluid.node_type[x, y] = self.static_type[x, y]
-        self.fluid.owner[x, y] = self.static_owner[x, y]
+        s.node_type[x, y] = self.fluid.static_type_field[x, y]
+        s.owner[x, y] = self.fluid.static_owner_field[x, y]
 
     @ti.func
-    def cover_if_inside(self, p: int, x: int, y: int):
+    def cover_if_inside(self, s: ti.template(), p: int, x: int, y: int):
         """Mark node (x, y) SOLID of disc p if it lies within R_p + COVER_OFFSET (and is not static solid)."""
-        if self.static_type[x, y] == NodeType.FLUID:
+        if self.fluid.static_type_field[x, y] == NodeType.FLUID:
             r = self.offset_from(p, x, y)
-            if r.dot(r) <= (self.particles.radius[p] + ti.static(COVER_OFFSET[self.kind])) ** 2:
-                self.fluid.node_type[x, y] = ti.cast(NodeType.SOLID, ti.u8)
-                self.fluid.owner[x, y] = p
+            if r.dot(r) <= (self.particles.props.radius[p] + ti.static(COVER_OFFSET[self.kind])) ** 2:
+                s.node_type[x, y] = ti.cast(NodeType.SOLID, ti.u8)
+                s.owner[x, y] = p
 
     @ti.func
-    def reconstruct(self):
+    def reconstruct(self, s: ti.template()):
         """Node types around every mobile disc from its current position, and its lists."""
         box = ti.static(2 * self.half_box + 1)
-        self.tick[None] += 1
-        self.fluid.surface_tick[None] = self.tick[None]
-        self.fluid.n_surface[None] = 0
-        self.n_interior[None] = 0
+        s.surface_tick[None] += 1
+        s.n_surface[None] = 0
+        s.n_interior[None] = 0
         ti.loop_config(serialize=self.serial)
         for m in range(self.mobile.count[None]):
             p = self.mobile.ids[m]
-            self.fluid.body_nodes[WallBody.DISCS + p] = 0
-            self.exchange[p] = tm.vec2(0.0)
-            self.solid_nodes[p] = 0
+            s.body_nodes[WallBody.DISCS + p] = 0
+            s.exchange[p] = tm.vec2(0.0)
+            s.solid_nodes[p] = 0
         if ti.static(self.holds_fluid):
-            tick = self.tick[None]
+            tick = s.surface_tick[None]
             ti.loop_config(serialize=self.serial)
             for m, a, b in ti.ndrange(self.mobile.count[None], box, box):  # remember the types before
                 x, y, valid = self.box_node(self.mobile.ids[m], a, b, self.half_box)
                 if valid:
-                    self.prev_type[x, y] = self.fluid.node_type[x, y]
-                    self.prev_owner[x, y] = self.fluid.owner[x, y]
-                    self.seen[x, y] = tick
-            self.cover()
+                    s.prev_type[x, y] = s.node_type[x, y]
+                    s.prev_owner[x, y] = s.owner[x, y]
+                    s.seen[x, y] = tick
+            self.cover(s)
         if ti.static(self.wall_layers):
-            self.list_wall_layers()
+            self.list_wall_layers(s)
         elif ti.static(self.links):
-            self.list_links()
+            self.list_links(s)
         else:
-            self.list_cells()
+            self.list_cells(s)
 
     @ti.func
-    def cover(self):
+    def cover(self, s: ti.template()):
         """Covered nodes become SOLID of their disc, the rest of each box goes back to the static types."""
         box, cover = ti.static(2 * self.half_box + 1, 2 * self.half_cover + 1)
         if ti.static(self.serial):
@@ -256,41 +233,41 @@ class Coupling:
                 p = self.mobile.ids[m]
                 x, y, valid = self.box_node(p, a, b, self.half_box)
                 if valid:
-                    if self.fluid.owner[x, y] == p:
-                        self.forget(x, y)
-                    self.cover_if_inside(p, x, y)
+                    if s.owner[x, y] == p:
+                        self.forget(s, x, y)
+                    self.cover_if_inside(s, p, x, y)
         else:  # in parallel: every disc forgets its last step's box, then every disc covers
             for m, a, b in ti.ndrange(self.mobile.count[None], box, box):
                 x, y, valid = self.box_node(self.mobile.ids[m], a, b, self.half_box)
                 if valid:
-                    self.forget(x, y)
+                    self.forget(s, x, y)
             for m, a, b in ti.ndrange(self.mobile.count[None], cover, cover):
                 p = self.mobile.ids[m]
                 x, y, valid = self.box_node(p, a, b, self.half_cover)
                 if valid:
-                    self.cover_if_inside(p, x, y)
+                    self.cover_if_inside(s, p, x, y)
 
     @ti.func
-    def list_surface_node(self, x: int, y: int, p: int, fraction: float):
+    def list_surface_node(self, s: ti.template(), x: int, y: int, p: int, fraction: float):
         """Append node (x, y) of disc p to the fluid's moving boundary list (once per step)."""
-        if ti.atomic_max(self.fluid.surface_stamp[x, y], self.tick[None]) < self.tick[None]:
-            ti.atomic_add(self.fluid.body_nodes[WallBody.DISCS + p], 1)
-            slot = ti.atomic_add(self.fluid.n_surface[None], 1)
+        if ti.atomic_max(s.surface_stamp[x, y], s.surface_tick[None]) < s.surface_tick[None]:
+            ti.atomic_add(s.body_nodes[WallBody.DISCS + p], 1)
+            slot = ti.atomic_add(s.n_surface[None], 1)
             if slot < self.fluid.surface_capacity:
-                self.fluid.surface_nodes[slot] = ti.Vector([x, y])
-                self.fluid.surface_owner[slot] = p
+                s.surface_nodes[slot] = ti.Vector([x, y])
+                s.surface_owner[slot] = p
                 if ti.static(self.cells):
-                    self.fluid.surface_fraction[slot] = fraction
+                    s.surface_fraction[slot] = fraction
 
     @ti.func
-    def list_interior_node(self, x: int, y: int, p: int):
-        ti.atomic_add(self.solid_nodes[p], 1)
-        slot = ti.atomic_add(self.n_interior[None], 1)
+    def list_interior_node(self, s: ti.template(), x: int, y: int, p: int):
+        ti.atomic_add(s.solid_nodes[p], 1)
+        slot = ti.atomic_add(s.n_interior[None], 1)
         if slot < self.interior_capacity:
-            self.interior_nodes[slot] = ti.Vector([x, y])
+            s.interior_nodes[slot] = ti.Vector([x, y])
 
     @ti.func
-    def list_wall_layers(self):
+    def list_wall_layers(self, s: ti.template()):
         """Inamuro: the covered nodes with an uncovered 8-neighbour become BOUNDARY, listed; the
         rest hold their fluid."""
         cover = ti.static(2 * self.half_cover + 1)
@@ -298,20 +275,20 @@ class Coupling:
         for m, a, b in ti.ndrange(self.mobile.count[None], cover, cover):
             p = self.mobile.ids[m]
             x, y, valid = self.box_node(p, a, b, self.half_cover)
-            if valid and self.fluid.owner[x, y] == p and self.fluid.node_type[x, y] == NodeType.SOLID:
+            if valid and s.owner[x, y] == p and s.node_type[x, y] == NodeType.SOLID:
                 exposed = False
                 for i in ti.static(range(1, Q)):
                     nx_, ny_, inside, _ = self.domain.wrap_node(x + CX[i], y + CY[i])
-                    if inside and self.fluid.node_type[nx_, ny_] == NodeType.FLUID:
+                    if inside and s.node_type[nx_, ny_] == NodeType.FLUID:
                         exposed = True
                 if exposed:
-                    self.fluid.node_type[x, y] = ti.cast(NodeType.BOUNDARY, ti.u8)
-                    self.list_surface_node(x, y, p, 1.0)
+                    s.node_type[x, y] = ti.cast(NodeType.BOUNDARY, ti.u8)
+                    self.list_surface_node(s, x, y, p, 1.0)
                 else:
-                    self.list_interior_node(x, y, p)
+                    self.list_interior_node(s, x, y, p)
 
     @ti.func
-    def list_links(self):
+    def list_links(self, s: ti.template()):
         """Bounce-back: every covered node holds its fluid; the fluid nodes with a link into the
         disc (an 8-neighbour among its solid nodes) are listed."""
         side = ti.static(2 * self.half_list + 1)
@@ -320,114 +297,114 @@ class Coupling:
             p = self.mobile.ids[m]
             x, y, valid = self.box_node(p, a, b, self.half_list)
             if valid:
-                if self.fluid.node_type[x, y] == NodeType.SOLID:
-                    if self.fluid.owner[x, y] == p:
-                        self.list_interior_node(x, y, p)
+                if s.node_type[x, y] == NodeType.SOLID:
+                    if s.owner[x, y] == p:
+                        self.list_interior_node(s, x, y, p)
                 else:
                     linked = False
                     for i in ti.static(range(1, Q)):
                         nx_, ny_, inside, _ = self.domain.wrap_node(x + CX[i], y + CY[i])
-                        if inside and self.fluid.node_type[nx_, ny_] == NodeType.SOLID:
-                            if self.fluid.owner[nx_, ny_] == p:
+                        if inside and s.node_type[nx_, ny_] == NodeType.SOLID:
+                            if s.owner[nx_, ny_] == p:
                                 linked = True
                     if linked:
-                        self.list_surface_node(x, y, p, 1.0)
+                        self.list_surface_node(s, x, y, p, 1.0)
 
     @ti.func
-    def list_cells(self):
+    def list_cells(self, s: ti.template()):
         """PSM: every node whose cell the disc overlaps is listed with the covered fraction."""
         side = ti.static(2 * self.half_cover + 1)
         ti.loop_config(serialize=self.serial)
         for m, a, b in ti.ndrange(self.mobile.count[None], side, side):
             p = self.mobile.ids[m]
             x, y, valid = self.box_node(p, a, b, self.half_cover)
-            if valid and self.static_type[x, y] == NodeType.FLUID:
-                fraction = cell_overlap(self.offset_from(p, x, y), self.particles.radius[p])
+            if valid and self.fluid.static_type_field[x, y] == NodeType.FLUID:
+                fraction = cell_overlap(self.offset_from(p, x, y), self.particles.props.radius[p])
                 if fraction > 0.0:
-                    self.list_surface_node(x, y, p, fraction)
+                    self.list_surface_node(s, x, y, p, fraction)
 
     @ti.func
-    def transitions(self, f: ti.template(), parity: int):
+    def transitions(self, s: ti.template(), parity: int):
         """The nodes this step uncovered: their held fluid restarts at the rigid velocity (see the
         module docstring), in the populations their neighbours pull this step."""
         box = ti.static(2 * self.half_box + 1)
-        tick = self.tick[None]
+        tick = s.surface_tick[None]
         ti.loop_config(serialize=self.serial)
         for m, a, b in ti.ndrange(self.mobile.count[None], box, box):
             x, y, valid = self.box_node(self.mobile.ids[m], a, b, self.half_box)
-            if valid and self.seen[x, y] == tick:
-                if self.prev_type[x, y] == NodeType.SOLID and self.fluid.node_type[x, y] != NodeType.SOLID:
-                    if ti.atomic_max(self.booked[x, y], tick) < tick:
-                        self.uncover(f, parity, x, y, self.prev_owner[x, y])
+            if valid and s.seen[x, y] == tick:
+                if s.prev_type[x, y] == NodeType.SOLID and s.node_type[x, y] != NodeType.SOLID:
+                    if ti.atomic_max(s.booked[x, y], tick) < tick:
+                        self.uncover(s, parity, x, y, s.prev_owner[x, y])
 
     @ti.func
-    def uncover(self, f: ti.template(), parity: int, x: int, y: int, p: int):
+    def uncover(self, s: ti.template(), parity: int, x: int, y: int, p: int):
         g = vec9(0.0)
         for i in ti.static(range(Q)):
-            g[i] = self.fluid.get(f, parity, i, x, y)
+            g[i] = self.fluid.get(s, parity, i, x, y)
         rho = 1.0 + g.sum()
         u = self.particles.velocity_at(p, tm.vec2(x, y))
         restart = equilibrium_deviation(rho - 1.0, u)
         for i in ti.static(range(Q)):
-            self.fluid.put(f, parity, i, x, y, restart[i])
-        ti.atomic_add(self.exchange[p], momentum(g) - rho * u)
+            self.fluid.put(s, parity, i, x, y, restart[i])
+        ti.atomic_add(s.exchange[p], momentum(g) - rho * u)
 
     @ti.func
-    def hold_covered(self, f: ti.template(), parity: int):
+    def hold_covered(self, s: ti.template(), parity: int):
         """The covered nodes inside the discs keep the fluid they hold: copied to the buffer the
         fluid stage wrote (``parity``), over the zeros it wrote there."""
         ti.loop_config(serialize=self.serial)
-        for k in range(self.n_interior[None]):
-            node = self.interior_nodes[k]
+        for k in range(s.n_interior[None]):
+            node = s.interior_nodes[k]
             for i in ti.static(range(Q)):
-                self.fluid.put(f, parity, i, node[0], node[1], self.fluid.get(f, 1 - parity, i, node[0], node[1]))
+                self.fluid.put(s, parity, i, node[0], node[1], self.fluid.get(s, 1 - parity, i, node[0], node[1]))
 
     @ti.func
-    def return_mass(self, f: ti.template(), parity: int):
+    def return_mass(self, s: ti.template(), parity: int):
         """Each disc's closure mass back out of its wall nodes, in equal shares, at the local
         rigid velocity (FluidModel.take_mass; the momentum goes to the disc), after the fluid
         stage (``parity``: the buffer the stage wrote)."""
         ti.loop_config(serialize=self.serial)
-        for k in range(self.fluid.n_surface[None]):
-            node = self.fluid.surface_nodes[k]
+        for k in range(s.n_surface[None]):
+            node = s.surface_nodes[k]
             x, y = node[0], node[1]
-            p = self.fluid.surface_owner[k]
-            share = self.fluid.body_mass[WallBody.DISCS + p] / self.fluid.body_nodes[WallBody.DISCS + p]
+            p = s.surface_owner[k]
+            share = s.body_mass[WallBody.DISCS + p] / s.body_nodes[WallBody.DISCS + p]
             u_wall = self.particles.velocity_at(p, tm.vec2(x, y))
-            self.fluid.take_mass(f, parity, x, y, share, u_wall)
-            ti.atomic_add(self.exchange[p], share * u_wall)
+            self.fluid.take_mass(s, parity, x, y, share, u_wall)
+            ti.atomic_add(s.exchange[p], share * u_wall)
 
     # ---------------------------------------------------------------- the coupled step
     @ti.kernel
-    def _fluid_step(self, f: ti.template(), parity: int, drho: ti.template(), vel: ti.template(), pi: ti.template()):
-        self.reconstruct()  # 1. node types from the discs' positions, and their boundary lists
-        self.fluid.n_surface[None] = ti.min(self.fluid.n_surface[None], self.fluid.surface_capacity)
-        self.n_interior[None] = ti.min(self.n_interior[None], self.interior_capacity)
+    def _fluid_step(self, s: ti.template(), parity: int):
+        self.reconstruct(s)  # 1. node types from the discs' positions, and their boundary lists
+        s.n_surface[None] = ti.min(s.n_surface[None], self.fluid.surface_capacity)
+        s.n_interior[None] = ti.min(s.n_interior[None], self.interior_capacity)
         if ti.static(self.holds_fluid):
-            self.transitions(f, parity)  # uncovered nodes restart at the rigid velocity
-        self.forces.request_moments(1)  # the moments the force scheme reads, recorded by 2.
-        self.fluid.fluid_stages(f, parity, drho, vel, pi)  # 2. LBM, discs' boundaries at u_sl
+            self.transitions(s, parity)  # uncovered nodes restart at the rigid velocity
+        self.forces.request_moments(s, 1)  # the moments the force scheme reads, recorded by 2.
+        self.fluid.fluid_stages(s, parity)  # 2. LBM, discs' boundaries at u_sl
         if ti.static(self.holds_fluid):
-            self.hold_covered(f, 1 - parity)  # covered nodes keep their fluid
-            self.return_mass(f, 1 - parity)  # 3. each disc's closure mass back to its boundary nodes
-        self.forces.apply(drho, vel, pi)  # 4. hydrodynamic force and torque
-        self.forces.request_moments(0)
+            self.hold_covered(s, 1 - parity)  # covered nodes keep their fluid
+            self.return_mass(s, 1 - parity)  # 3. each disc's closure mass back to its boundary nodes
+        self.forces.apply(s)  # 4. hydrodynamic force and torque
+        self.forces.request_moments(s, 0)
         if ti.static(self.fused_dem):  # 5. contacts, gravity and buoyancy, Newton-Euler
             substeps = ti.static(self.particles.n_substeps)
             self.particles.dem_stage(substeps, ti.static(1.0 / substeps))
 
     # one launcher per stage, for timing (benchmarks/coupled_stages.py); step() fuses them
     @ti.kernel
-    def reconstruct_stage(self):
-        self.reconstruct()
+    def reconstruct_stage(self, s: ti.template()):
+        self.reconstruct(s)
 
     @ti.kernel
-    def stress_stage(self, drho: ti.template(), vel: ti.template(), pi: ti.template()):
-        self.forces.apply(drho, vel, pi)
+    def stress_stage(self, s: ti.template()):
+        self.forces.apply(s)
 
     @ti.kernel
-    def request_moments_stage(self, value: ti.u8):
-        self.forces.request_moments(value)
+    def request_moments_stage(self, s: ti.template(), value: ti.u8):
+        self.forces.request_moments(s, value)
 
     def track(self, i: int) -> None:
         """Disc i was added to the particles (a mobile copy): move it and measure its force."""
@@ -436,7 +413,7 @@ class Coupling:
 
     def step(self, state) -> None:
         """One coupled step: fluid with moving walls, stress integration, then DEM (sub-cycled)."""
-        self._fluid_step(state.f, state.parity, state.drho, state.velocity, state.pi)
+        self._fluid_step(state, state.parity)
         state.swap()
         state.steps_done += 1
         self.particles.advance(ran_in_kernel=self.fused_dem)
@@ -447,9 +424,9 @@ class SurfaceStress:
     """Fluid force and torque by surface-stress integration (Inamuro, Maeba & Ogino 2000).
 
     The force scheme's interface, which other schemes (momentum exchange, partially saturated
-    cells) will share: built from the coupling and a config, a ``ti.func request_moments(value)``
+    cells) will share: built from the coupling and a config, a ``ti.func request_moments(s, value)``
     that marks (1) or unmarks (0) the lattice blocks whose pre-collision moments it reads, and a
-    ``ti.func apply(drho, vel, pi)`` that writes ``particles.f_hydro`` and ``t_hydro`` of the
+    ``ti.func apply(s)`` (s: the FluidState) that writes ``particles.state.f_hydro`` and ``t_hydro`` of the
     measured discs from those recorded moments.
 
     The stress with any collision operator: a moment relaxed at rate s leaves the viscous stress
@@ -479,26 +456,26 @@ class SurfaceStress:
         theta = 2.0 * np.pi * (np.arange(config.points) + 0.5) / config.points
         self.normals = ti.Vector.field(2, float, shape=config.points)
         self.normals.from_numpy(np.stack([np.cos(theta), np.sin(theta)], axis=1).astype(runtime.numpy_float()))
-        measured_radii = geometry.particles.radius.to_numpy()[geometry.measured.ids.to_numpy()[: self.measured.size]]
+        measured_radii = geometry.particles.props.radius.to_numpy()[geometry.measured.ids.to_numpy()[: self.measured.size]]
         # the bilinear stencils of the circle R + delta lie within floor(centre) -+ stencil_half_width
         self.stencil_half_width = int(math.ceil(float(measured_radii.max(initial=0.0)) + config.offset)) + 1
         self.lanes = geometry.fluid.lanes
 
     @ti.func
-    def request_moments(self, value: ti.u8):
+    def request_moments(self, s: ti.template(), value: ti.u8):
         """Mark the lane blocks of every measured disc's stencil box: one node per lane-length
         step along y (and the box's last row) reaches every block the box overlaps."""
         half = ti.static(self.stencil_half_width)
         rows = ti.static((2 * half + self.lanes - 1) // self.lanes + 1)
         ti.loop_config(serialize=self.serial)
         for m, a, k in ti.ndrange(self.measured.count[None], 2 * half + 1, rows):
-            centre = self.particles.pos[self.measured.ids[m]]
+            centre = self.particles.state.pos[self.measured.ids[m]]
             x = int(ti.floor(centre[0])) - half + a
             y = int(ti.floor(centre[1])) - half + ti.min(k * self.lanes, 2 * half)
-            self.geometry.fluid.request_moments(x, y, value)
+            self.geometry.fluid.request_moments(s, x, y, value)
 
     @ti.func
-    def sample(self, drho: ti.template(), vel: ti.template(), pi: ti.template(), point: tm.vec2):
+    def sample(self, s: ti.template(), point: tm.vec2):
         """Bilinear interpolation of rho, rho u and Pi (linear in f_i, so the same as interpolating f_i).
 
         A stencil node across a periodic face that carries a pressure drop is read as the node
@@ -516,15 +493,15 @@ class SurfaceStress:
             x, y, _, periods = self.geometry.domain.wrap_node(x0 + ox, y0 + oy)
             x = ti.min(ti.max(x, 0), self.nx - 1)
             y = ti.min(ti.max(y, 0), self.ny - 1)
-            r = 1.0 + drho[x, y]
-            jump = self.geometry.domain.density_jump(periods, self.geometry.fluid.delta_rho[None])
+            r = 1.0 + s.drho[x, y]
+            jump = self.geometry.domain.density_jump(periods, s.delta_rho[None])
             rho += w * (r + jump)
-            j += w * r * vel[x, y]
-            p2 += w * (pi[x, y] + tm.vec3(jump / 3.0, 0.0, jump / 3.0))
+            j += w * r * s.velocity[x, y]
+            p2 += w * (s.pi[x, y] + tm.vec3(jump / 3.0, 0.0, jump / 3.0))
         return rho, j, p2
 
     @ti.func
-    def apply(self, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+    def apply(self, s: ti.template()):
         """F = sum_k {sigma.n - rho u [(u - u_p).n]} dS + G pi (R + delta)^2 + J and its moment T.
 
         The first term is the surface-stress integral (Inamuro, Maeba & Ogino 2000, eqs. 5-7).
@@ -542,17 +519,17 @@ class SurfaceStress:
         ti.loop_config(serialize=self.serial)
         for m in range(self.measured.count[None]):
             p = self.measured.ids[m]
-            radius = self.particles.radius[p] + ti.static(self.config.offset)
-            centre = self.particles.pos[p]
-            u_p = self.particles.vel[p]
+            radius = self.particles.props.radius[p] + ti.static(self.config.offset)
+            centre = self.particles.state.pos[p]
+            u_p = self.particles.state.vel[p]
             d_s = 2.0 * math.pi * radius / n_points
-            force = self.geometry.exchange[p]
+            force = s.exchange[p]
             if ti.static(self.geometry.fluid.with_force):
                 force += tm.vec2(self.geometry.fluid.force) * (math.pi * radius * radius)
             torque = 0.0
             for k in range(n_points):
                 n = self.normals[k]
-                rho, j, p2 = self.sample(drho, vel, pi, centre + radius * n)
+                rho, j, p2 = self.sample(s, centre + radius * n)
                 u = j / rho
                 # S = sum_i f_i (c_i - u)(c_i - u) = Pi - rho u u
                 sxx = p2[0] - rho * u[0] * u[0]
@@ -568,8 +545,8 @@ class SurfaceStress:
                 traction = sigma_n - rho * u * (u - u_p).dot(n)
                 force += traction * d_s
                 torque += radius * (n[0] * traction[1] - n[1] * traction[0]) * d_s
-            self.particles.f_hydro[p] = force
-            self.particles.t_hydro[p] = torque
+            self.particles.state.f_hydro[p] = force
+            self.particles.state.t_hydro[p] = torque
 
 
 @ti.data_oriented
@@ -589,20 +566,20 @@ class LinkForces:
         self.solid_share = kind is CouplingKind.BOUNCE_BACK and geometry.fluid.with_force
 
     @ti.func
-    def request_moments(self, value: ti.u8):
+    def request_moments(self, s: ti.template(), value: ti.u8):
         pass
 
     @ti.func
-    def apply(self, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+    def apply(self, s: ti.template()):
         fluid = self.geometry.fluid
         ti.loop_config(serialize=self.serial)
         for m in range(self.measured.count[None]):
             p = self.measured.ids[m]
-            force = fluid.link_force[p] + self.geometry.exchange[p]
+            force = s.link_force[p] + s.exchange[p]
             if ti.static(self.solid_share):
-                force += tm.vec2(fluid.force) * self.geometry.solid_nodes[p]
-            self.particles.f_hydro[p] = force
-            self.particles.t_hydro[p] = fluid.link_torque[p]
+                force += tm.vec2(fluid.force) * s.solid_nodes[p]
+            self.particles.state.f_hydro[p] = force
+            self.particles.state.t_hydro[p] = s.link_torque[p]
 
 
 def make_force_scheme(geometry, config, kind: CouplingKind = CouplingKind.INAMURO):

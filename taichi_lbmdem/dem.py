@@ -435,31 +435,38 @@ def _stencil(n_cells: int, periodic: bool) -> tuple[int, int]:
 # ---------------------------------------------------------------------------------- DEM
 @ti.data_oriented
 class DEM:
-    """Contact detection and contact forces for a :class:`~taichi_lbmdem.particles.ParticleSystem`.
+    """Contact detection and contact forces between discs, walls and fixed grains.
 
-    Built by the particle system (which passes itself as ``ps``); reads ps.pos, vel, omega,
-    radius, inv_mass and writes ps.f_contact, ps.t_contact. Fields: ``partner``/``history``
-    (n, max_contacts) and ``n_contacts`` (n): the contact slots of the last sub-step;
-    ``cell_count``/``cell_items``: the bins of mobile discs; ``fixed_start``/``fixed_items``: the
-    static per-cell lists of fixed grains (CSR); ``overflow``: bit 1 = a cell was full, bit 2 = a
-    disc had more than max_contacts contacts.
+    Given the discs' properties and state explicitly (:class:`~taichi_lbmdem.particles.DiscProperties`,
+    :class:`~taichi_lbmdem.particles.DiscState`), the domain, the contact parameters and the
+    discs' initial positions (which place the fixed grains in the grid). Reads the state's pos,
+    vel, omega, accelerations and contact history and the properties' radius and inv_mass; writes
+    the state's f_contact, t_contact and contact history (``partner``/``history``, n_contacts).
+    Its own fields: ``cell_count``/``cell_items``, the bins of mobile discs, with ``pos_binned``
+    and ``rebuild`` (re-bin once a disc moved skin/2) and the next history ``new_partner``/
+    ``new_history``, all rebuilt within a step; ``fixed_start``/``fixed_items``: the static
+    per-cell lists of fixed grains (CSR); ``overflow``: bit 1 = a cell was full, bit 2 = a disc
+    had more than max_contacts contacts.
     """
 
     MODE_CONTACT = 0
     MODE_RECORD = 1
 
-    def __init__(self, ps, params: ContactParams):
-        self.ps = ps
+    def __init__(self, props, state, domain, params: ContactParams, positions: np.ndarray):
+        self.props = props
+        self.state = state
+        self.domain = domain
         self.params = params
-        mass = ps.mass_np
-        radius = 0.5 * ps.diameter_np
-        fixed = ps.fixed_np
-        like = ps.spare_template() if ps.capacity > ps.n else None
+        mass = props.mass_np
+        radius = 0.5 * props.diameter_np
+        fixed = props.fixed_np
+        spare = props.capacity - props.n
+        like = props.spare_template() if spare > 0 else None
         if like is not None:  # the copies that spare slots will hold meet each other and the template
             law_mass, law_radius, law_fixed = (np.append(a, a[like]) for a in (mass, radius, fixed))
         else:
             law_mass, law_radius, law_fixed = mass, radius, fixed
-        self.law = ContactLaw(params, law_mass, law_radius, law_fixed, has_walls=bool(ps.walls))
+        self.law = ContactLaw(params, law_mass, law_radius, law_fixed, has_walls=bool(domain.walls))
         self.n_substeps = self.law.n_substeps
         self.dt = self.law.dt
         self.skin = float(params.skin)
@@ -468,48 +475,45 @@ class DEM:
         # wall planes: (id, axis, plane coordinate, sign); the normal from a disc to the wall is sign * e_axis
         planes = {
             Face.LEFT: (0, 0.0, -1.0),
-            Face.RIGHT: (0, ps.nx - 1.0, 1.0),
+            Face.RIGHT: (0, domain.nx - 1.0, 1.0),
             Face.BOTTOM: (1, 0.0, -1.0),
-            Face.TOP: (1, ps.ny - 1.0, 1.0),
+            Face.TOP: (1, domain.ny - 1.0, 1.0),
         }
-        self.walls = tuple((WALL_IDS[w], *planes[w]) for w in Face if w in ps.walls)
+        self.walls = tuple((WALL_IDS[w], *planes[w]) for w in Face if w in domain.walls)
         self.n_walls = len(self.walls)
 
         # grid
         mobile = ~fixed
-        d_mob = float(ps.diameter_np[mobile].max()) if mobile.any() else float(ps.diameter_np.max())
+        d_mob = float(props.diameter_np[mobile].max()) if mobile.any() else float(props.diameter_np.max())
         r_mob = 0.5 * d_mob
         self.cell_min = d_mob + self.skin
-        ext_x = ps.nx if ps.periodic_x else ps.nx - 1.0
-        ext_y = ps.ny if ps.periodic_y else ps.ny - 1.0
+        ext_x = domain.nx if domain.periodic_x else domain.nx - 1.0
+        ext_y = domain.ny if domain.periodic_y else domain.ny - 1.0
         self.ncx, self.wx = _axis_grid(ext_x, self.cell_min)
         self.ncy, self.wy = _axis_grid(ext_y, self.cell_min)
         self.n_cells = self.ncx * self.ncy
-        self.stencil_x = _stencil(self.ncx, ps.periodic_x)
-        self.stencil_y = _stencil(self.ncy, ps.periodic_y)
+        self.stencil_x = _stencil(self.ncx, domain.periodic_x)
+        self.stencil_y = _stencil(self.ncy, domain.periodic_y)
         if params.cell_capacity is not None:
             self.cell_capacity = int(params.cell_capacity)
         else:
-            d_min = float(ps.diameter_np[mobile].min()) if mobile.any() else d_mob
+            d_min = float(props.diameter_np[mobile].min()) if mobile.any() else d_mob
             # hexagonal packing of the cell widened by one diameter, 50 % slack for overlaps
             dense = (self.wx / d_min + 1.0) * (self.wy / d_min + 1.0) * 2.0 / math.sqrt(3.0)
-            self.cell_capacity = min(math.ceil(1.5 * dense) + 2, max(int(mobile.sum()) + ps.capacity - ps.n, 1))
-        start, items = self._fixed_lists(ps.pos_np, radius, fixed, r_mob + self.skin)
+            self.cell_capacity = min(math.ceil(1.5 * dense) + 2, max(int(mobile.sum()) + spare, 1))
+        start, items = self._fixed_lists(positions, radius, fixed, r_mob + self.skin)
 
-        n, k = ps.capacity, self.max_contacts
+        n, k = props.capacity, self.max_contacts
         self.cell_count = ti.field(ti.i32, shape=self.n_cells)
         self.cell_items = ti.field(ti.i32, shape=(self.n_cells, self.cell_capacity))
         self.fixed_start = ti.field(ti.i32, shape=self.n_cells + 1)
         self.fixed_items = ti.field(ti.i32, shape=max(len(items), 1))
-        self.partner = ti.field(ti.i32, shape=(n, k))
-        self.history = ti.field(float, shape=(n, k))
-        self.n_contacts = ti.field(ti.i32, shape=n)
         self.new_partner = ti.field(ti.i32, shape=(n, k))
         self.new_history = ti.field(float, shape=(n, k))
         self.pos_binned = ti.Vector.field(2, float, shape=n)
         self.rebuild = ti.field(ti.i32, shape=())
         self.overflow = ti.field(ti.i32, shape=())
-        self.pair_capacity = 16 * max(int(mobile.sum()) + ps.capacity - ps.n, 1)
+        self.pair_capacity = 16 * max(int(mobile.sum()) + spare, 1)
         self.pair_list = ti.Vector.field(2, ti.i32, shape=self.pair_capacity)
         self.pair_count = ti.field(ti.i32, shape=())
 
@@ -526,7 +530,6 @@ class DEM:
     # ------------------------------------------------------------------ set-up (NumPy)
     def _fixed_lists(self, pos: np.ndarray, radius: np.ndarray, fixed: np.ndarray, widen: float):
         """CSR lists of the fixed grains that a mobile disc binned in each cell can touch."""
-        ps = self.ps
         per_cell = [[] for _ in range(self.n_cells)]
 
         def cells(lo: float, hi: float, width: float, nc: int, periodic: bool):
@@ -537,8 +540,8 @@ class DEM:
 
         for j in np.flatnonzero(fixed):
             reach = radius[j] + widen
-            cx = cells(pos[j, 0] - reach, pos[j, 0] + reach, self.wx, self.ncx, ps.periodic_x)
-            cy = cells(pos[j, 1] - reach, pos[j, 1] + reach, self.wy, self.ncy, ps.periodic_y)
+            cx = cells(pos[j, 0] - reach, pos[j, 0] + reach, self.wx, self.ncx, self.domain.periodic_x)
+            cy = cells(pos[j, 1] - reach, pos[j, 1] + reach, self.wy, self.ncy, self.domain.periodic_y)
             for a in cx:
                 for b in cy:
                     per_cell[a * self.ncy + b].append(j)
@@ -562,21 +565,21 @@ class DEM:
     @ti.func
     def bin_mobile(self):
         """Bin every mobile disc by its centre and remember where it was binned."""
-        for k in range(self.ps.mobile_count[None]):
-            i = self.ps.mobile_ids[k]
-            cc = self.cell_coords(self.ps.pos[i])
+        for k in range(self.props.mobile_count[None]):
+            i = self.props.mobile_ids[k]
+            cc = self.cell_coords(self.state.pos[i])
             c = cc[0] * self.ncy + cc[1]
             slot = ti.atomic_add(self.cell_count[c], 1)
             if slot < self.cell_capacity:
                 self.cell_items[c, slot] = i
             else:
                 ti.atomic_or(self.overflow[None], 1)
-            self.pos_binned[i] = self.ps.pos[i]
+            self.pos_binned[i] = self.state.pos[i]
 
     @ti.func
     def note_moved(self, i: int):
         """Serial schedule: ask for re-binning once a disc has moved skin/2 since it was binned."""
-        d = self.ps.min_image(self.ps.pos[i] - self.pos_binned[i])
+        d = self.domain.min_image(self.state.pos[i] - self.pos_binned[i])
         if d.norm_sqr() > ti.static((0.5 * self.skin) ** 2):
             self.rebuild[None] = 1
 
@@ -586,11 +589,26 @@ class DEM:
         """(xi, found): the tangential history of the pair (i, pid), and whether the pair was in contact."""
         xi = 0.0
         found = 0
-        for k in range(self.n_contacts[i]):
-            if self.partner[i, k] == pid:
-                xi = self.history[i, k]
+        for k in range(self.state.n_contacts[i]):
+            if self.state.partner[i, k] == pid:
+                xi = self.state.history[i, k]
                 found = 1
         return xi, found
+
+    @ti.func
+    def point_velocities(self, p: int, lever_perp: tm.vec2, h: float):
+        """Velocity of a point of disc p, u + Omega lever_perp (lever_perp = z x r), both as stored
+        and synchronised with the positions: (u + h/2 a_prev) + (Omega + h/2 alpha_prev) lever_perp.
+
+        The stored velocity is the one the last drift used (a half step behind the positions in
+        the leapfrog reading); the synchronised one is a second-order estimate at the positions'
+        time and feeds the dashpots.
+        """
+        st = self.state
+        v = st.vel[p] + st.omega[p] * lever_perp
+        omega_sync = st.omega[p] + 0.5 * h * st.alpha_prev[p]
+        v_sync = (st.vel[p] + 0.5 * h * st.acc_prev[p]) + omega_sync * lever_perp
+        return v, v_sync
 
     @ti.func
     def touch(self, i: int, pid: int, j: int, n: tm.vec2, delta: float, h: float, count: int):
@@ -599,20 +617,20 @@ class DEM:
 
         The contact point lies at R_i - delta/2 from the centre of i and R_j - delta/2 from that of
         j. Velocities there are taken twice: as stored (for the tangential slip) and synchronised,
-        v + h/2 a_prev (for the dashpots; :meth:`ParticleSystem.sync_velocity`).
+        v + h/2 a_prev (for the dashpots; :meth:`point_velocities`).
         """
         t = tm.vec2(-n[1], n[0])
-        arm = self.ps.radius[i] - 0.5 * delta
-        v_i, v_i_sync = self.ps.point_velocities(i, arm * t, h)
+        arm = self.props.radius[i] - 0.5 * delta
+        v_i, v_i_sync = self.point_velocities(i, arm * t, h)
         v_j = tm.vec2(0.0)
         v_j_sync = tm.vec2(0.0)
         inv_m_j = 0.0
         if j >= 0:
-            v_j, v_j_sync = self.ps.point_velocities(j, -(self.ps.radius[j] - 0.5 * delta) * t, h)
-            inv_m_j = self.ps.inv_mass[j]
+            v_j, v_j_sync = self.point_velocities(j, -(self.props.radius[j] - 0.5 * delta) * t, h)
+            inv_m_j = self.props.inv_mass[j]
         v_rel = v_i - v_j
         v_sync = v_i_sync - v_j_sync
-        m_eff = 1.0 / (self.ps.inv_mass[i] + inv_m_j)
+        m_eff = 1.0 / (self.props.inv_mass[i] + inv_m_j)
         xi_old, found = self.old_history(i, pid)
         fn, ft, xi = self.law.force(delta, v_sync.dot(n), v_rel.dot(t), v_sync.dot(t), xi_old, m_eff, h, 1 - found)
         if count < self.max_contacts:
@@ -630,8 +648,8 @@ class DEM:
         torque and new contact slots of i. MODE_RECORD: append the pairs (i, j) closer than
         r_i + r_j + gap to ``pair_list`` (each pair once, walls excluded).
         """
-        x_i = self.ps.pos[i]
-        ri = self.ps.radius[i]
+        x_i = self.state.pos[i]
+        ri = self.props.radius[i]
         force = tm.vec2(0.0)
         torque = 0.0
         count = 0
@@ -652,11 +670,11 @@ class DEM:
         home = self.cell_coords(self.pos_binned[i])
         for a in range(self.stencil_x[1]):
             cx = home[0] + self.stencil_x[0] + a
-            if ti.static(self.ps.periodic_x):
+            if ti.static(self.domain.periodic_x):
                 cx = (cx + self.ncx) % self.ncx
             for b in range(self.stencil_y[1]):
                 cy = home[1] + self.stencil_y[0] + b
-                if ti.static(self.ps.periodic_y):
+                if ti.static(self.domain.periodic_y):
                     cy = (cy + self.ncy) % self.ncy
                 if 0 <= cx < self.ncx and 0 <= cy < self.ncy:
                     c = cx * self.ncy + cy
@@ -672,13 +690,13 @@ class DEM:
             force += f
             torque += tq
         if ti.static(mode == self.MODE_CONTACT):
-            self.ps.f_contact[i] = force
-            self.ps.t_contact[i] = torque
+            self.state.f_contact[i] = force
+            self.state.t_contact[i] = torque
             kept = ti.min(count, self.max_contacts)
             for k in range(kept):
-                self.partner[i, k] = self.new_partner[i, k]
-                self.history[i, k] = self.new_history[i, k]
-            self.n_contacts[i] = kept
+                self.state.partner[i, k] = self.new_partner[i, k]
+                self.state.history[i, k] = self.new_history[i, k]
+            self.state.n_contacts[i] = kept
 
     @ti.func
     def visit(self, i: int, j: int, x_i: tm.vec2, ri: float, gap: float, h: float, count: int, listed: bool,
@@ -689,9 +707,9 @@ class DEM:
         updated slot count. MODE_RECORD: the pair (min, max) is appended when closer than
         r_i + r_j + gap and ``listed`` (so that each pair of mobile discs is listed once).
         """
-        d = self.ps.min_image(self.ps.pos[j] - x_i)
+        d = self.domain.min_image(self.state.pos[j] - x_i)
         dist2 = d.norm_sqr()
-        reach = ri + self.ps.radius[j]
+        reach = ri + self.props.radius[j]
         f = tm.vec2(0.0)
         tq = 0.0
         if ti.static(mode == self.MODE_CONTACT):
@@ -719,8 +737,8 @@ class DEM:
         self.clear_cells()
         self.bin_mobile()
         self.pair_count[None] = 0
-        for k in range(self.ps.mobile_count[None]):
-            self.gather(self.ps.mobile_ids[k], gap, 0.0, self.MODE_RECORD)
+        for k in range(self.props.mobile_count[None]):
+            self.gather(self.props.mobile_ids[k], gap, 0.0, self.MODE_RECORD)
 
     def pairs_grid(self, gap: float = 0.0) -> set[tuple[int, int]]:
         """Pairs (i < j, not both fixed) closer than r_i + r_j + gap, found with the cell grid.
@@ -731,7 +749,7 @@ class DEM:
             raise ConfigError(
                 f"pairs_grid gap={gap} exceeds the grid skin={self.skin}; use a larger ContactParams.skin"
             )
-        if self.ps.n_mobile == 0:
+        if self.props.n_mobile == 0:
             return set()
         self._find_pairs(gap)
         count = int(self.pair_count[None])
@@ -744,14 +762,14 @@ class DEM:
 
     def pairs_all(self, gap: float = 0.0) -> set[tuple[int, int]]:
         """The same pair set by brute force in NumPy (:func:`all_pairs`), from the current positions."""
-        ps = self.ps
-        snap = ps.snapshot()
-        i, j, _ = all_pairs(snap["x"], snap["y"], 0.5 * ps.diameter_np, ps.fixed_np, ps.domain, gap)
+        n = self.props.n
+        pos = self.state.pos.to_numpy().astype(np.float64)[:n]
+        i, j, _ = all_pairs(pos[:, 0], pos[:, 1], 0.5 * self.props.diameter_np, self.props.fixed_np, self.domain, gap)
         return {(int(a), int(b)) for a, b in zip(i, j)}
 
     def contacts(self) -> set[tuple[int, int]]:
         """The contacts held in the slots after the last sub-step, as (disc, partner) pairs;
         partner < 0 is a wall (:data:`WALL_IDS`)."""
-        counts = self.n_contacts.to_numpy()
-        partner = self.partner.to_numpy()
+        counts = self.state.n_contacts.to_numpy()
+        partner = self.state.partner.to_numpy()
         return {(int(i), int(partner[i, k])) for i in range(len(counts)) for k in range(counts[i])}

@@ -226,24 +226,91 @@ def lanes() -> int:
     return 16 if runtime.precision() == 32 else 8
 
 
+@dataclasses.dataclass(frozen=True)
+class StateLayout:
+    """The sizes of a :class:`FluidState`, fixed by its model: the grid, and what the model's
+    solids need booked per node, per listed node and per body (1 where unused)."""
+
+    nx: int
+    ny: int
+    moving_solids: bool = False  # per-node stamps and transition books
+    psm: bool = False  # a covered fraction per listed node
+    record_moments: bool = False  # a moment request flag per lane block
+    surface_capacity: int = 0  # the moving discs' boundary nodes listed per step
+    interior_capacity: int = 0  # the nodes inside the moving discs, listed per step
+    n_bodies: int = 0  # wall bodies (WallBody) whose closure mass is balanced
+    n_discs: int = 0  # discs with link forces and momentum books
+    entries: int = 1  # entries of the special-node loop
+
+
 @ti.data_oriented
 class FluidState:
-    """What changes: populations (post-collision, stored as f - w) and moments.
+    """What changes: populations, moments, the node geometry the discs rewrite, and the books.
 
-    ``f[b, i, x, j][l]`` holds population i at node (x, y = j * L + l) of buffer b = 0, 1, with
-    L = :func:`lanes` (y is padded up to a multiple of L); ``parity`` names the current buffer. A step reads
-    buffer ``parity`` and writes ``1 - parity``; swapping is flipping the integer, so one compiled
-    kernel serves both directions.
+    ``f[b, i, x, j][l]`` holds population i (post-collision, stored as f - w) at node
+    (x, y = j * L + l) of buffer b = 0, 1, with L = :func:`lanes` (y is padded up to a multiple
+    of L); ``parity`` names the current buffer. A step reads buffer ``parity`` and writes
+    ``1 - parity``; swapping is flipping the integer, so one compiled kernel serves both
+    directions.
+
+    Fields beyond the populations (sized by a :class:`StateLayout`):
+
+    - drho (rho - 1), velocity, pi (Pi_xx, Pi_xy, Pi_yy): the pre-collision moments where the
+      step records them (the force stencils), or all of them after FluidModel.compute_moments;
+    - node_type, owner: every node's NodeType and the disc or grain it belongs to (-1: none), the
+      static geometry plus what the coupling marks around the mobile discs each step;
+    - delta_rho: the density jump 3 dp of the periodic pressure drop (changed at run time by the
+      interactive mode);
+    - surface_nodes, surface_owner, surface_fraction, n_surface: the mobile discs' boundary nodes
+      listed this step (wall nodes, link nodes or PSM cells), their disc and covered fraction;
+      surface_stamp, surface_tick: the step at which a node was last listed, and this step's;
+    - interior_nodes, n_interior: the covered nodes inside the mobile discs, which hold fluid;
+      prev_type, prev_owner, seen, booked: the node types before this step's reconstruction
+      (valid where seen == surface_tick) and the step a node's uncovering was last booked;
+    - moment_blocks: the lane blocks whose moments the force scheme reads this step;
+    - body_nodes, body_mass, closure_mass, closure_body: per wall body its wall nodes and its
+      closure mass this step, per special-loop entry the mass it created and its body;
+    - link_force, link_torque, exchange, solid_nodes: per disc the force and torque of its links
+      or PSM cells, the momentum its uncovered nodes took, and its solid nodes.
     """
 
-    def __init__(self, nx: int, ny: int):
+    def __init__(self, layout: StateLayout):
+        nx, ny = layout.nx, layout.ny
+        self.layout = layout
         self.nx, self.ny = nx, ny
         self.lanes = lanes()
         self.blocks = -(-ny // self.lanes)
         self.f = ti.Vector.field(self.lanes, float, shape=(2, Q, nx, self.blocks))
-        self.drho = ti.field(float, shape=(nx, ny))  # rho - 1
+        self.drho = ti.field(float, shape=(nx, ny))
         self.velocity = ti.Vector.field(2, float, shape=(nx, ny))
-        self.pi = ti.Vector.field(3, float, shape=(nx, ny))  # (Pi_xx, Pi_xy, Pi_yy), recorded with particles
+        self.pi = ti.Vector.field(3, float, shape=(nx, ny))
+        self.node_type = ti.field(ti.u8, shape=(nx, ny))
+        self.owner = ti.field(ti.i32, shape=(nx, ny))
+        self.delta_rho = ti.field(float, shape=())
+        moving = (nx, ny) if layout.moving_solids else (1, 1)
+        surface = max(layout.surface_capacity, 1)
+        self.surface_nodes = ti.Vector.field(2, ti.i32, shape=surface)
+        self.surface_owner = ti.field(ti.i32, shape=surface)
+        self.surface_fraction = ti.field(float, shape=surface if layout.psm else 1)
+        self.n_surface = ti.field(ti.i32, shape=())
+        self.surface_stamp = ti.field(ti.i32, shape=moving)
+        self.surface_tick = ti.field(ti.i32, shape=())
+        self.interior_nodes = ti.Vector.field(2, ti.i32, shape=max(layout.interior_capacity, 1))
+        self.n_interior = ti.field(ti.i32, shape=())
+        self.prev_type = ti.field(ti.u8, shape=moving)
+        self.prev_owner = ti.field(ti.i32, shape=moving)
+        self.seen = ti.field(ti.i32, shape=moving)
+        self.booked = ti.field(ti.i32, shape=moving)
+        self.moment_blocks = ti.field(ti.u8, shape=(nx, self.blocks) if layout.record_moments else (1, 1))
+        self.body_nodes = ti.field(ti.i32, shape=max(layout.n_bodies, 1))
+        self.body_mass = ti.field(float, shape=max(layout.n_bodies, 1))
+        self.closure_mass = ti.field(float, shape=max(layout.entries, 1))
+        self.closure_body = ti.field(ti.i32, shape=max(layout.entries, 1))
+        discs = max(layout.n_discs, 1)
+        self.link_force = ti.Vector.field(2, float, shape=discs)
+        self.link_torque = ti.field(float, shape=discs)
+        self.exchange = ti.Vector.field(2, float, shape=discs)
+        self.solid_nodes = ti.field(ti.i32, shape=discs)
         self.parity = 0
         self.steps_done = 0
 
@@ -265,10 +332,15 @@ class FluidState:
         """Current populations f_i (not deviations), shape (9, nx, ny), float64."""
         return self.deviations() + np.asarray(WEIGHTS).reshape(Q, 1, 1)
 
+    def fluid_mask(self) -> np.ndarray:
+        """The nodes that are not SOLID now (fluid and wall nodes)."""
+        return self.node_type.to_numpy() != NodeType.SOLID
+
 
 @ti.data_oriented
 class FluidModel:
-    """What stays fixed: geometry, node types, faces, collision, forcing.
+    """What stays fixed: the static geometry, faces, collision, forcing, and the step's kernels,
+    which act on a :class:`FluidState` passed to them (:meth:`make_state` builds one).
 
     solids: optional moving solids (particles): an object with a ``ti.func velocity_at(owner,
     position)`` giving the rigid velocity of solid ``owner`` at a point; the coupling
@@ -282,6 +354,7 @@ class FluidModel:
     links (the grains' mask is then all SOLID, its fluid neighbours special nodes), PSM cells.
     static_fraction: PSM only, optional (fraction, owner) arrays (nx, ny) of the fixed grains.
     surface_capacity: room for the moving solids' wall nodes listed each step.
+    interior_capacity: room for the nodes inside the moving solids listed each step.
     record_moments: write the pre-collision moments (rho, u, Pi) each step where the
     surface-stress integration reads them (on by default with moving solids): the edge and wall
     nodes always, the interior lane blocks that the force scheme asks for through
@@ -290,7 +363,7 @@ class FluidModel:
 
     def __init__(self, cfg: FluidConfig, solids=None, static_solids=None, record_moments: bool | None = None,
                  surface_capacity: int = 0, discs=None, coupling: CouplingKind | str = CouplingKind.INAMURO,
-                 static_fraction=None):
+                 static_fraction=None, interior_capacity: int = 0):
         cfg.validate()
         self.cfg = cfg
         self.domain = cfg.domain()
@@ -303,9 +376,6 @@ class FluidModel:
         self.periodic_x = self.domain.periodic_x
         self.periodic_y = self.domain.periodic_y
         self.with_pressure_jump = self.domain.pressure_drop != 0.0
-        # a field, not a constant, so that the interactive mode can change it without recompiling
-        self.delta_rho = ti.field(float, shape=())
-        self.delta_rho[None] = 3.0 * self.domain.pressure_drop  # p = rho/3
         self.face_velocity = {face: self.domain.wall_velocity(face) for face in Face}
         # per face: the span L of a parabolic profile (nodes 0..L along the face), 0 for a uniform one
         self.profile_span = {face: (self.ny - 1 if face in (Face.LEFT, Face.RIGHT) else self.nx - 1)
@@ -358,6 +428,10 @@ class FluidModel:
         self.static_normal.from_numpy(normal.astype(runtime.numpy_float()))
         self.static_type_field = ti.field(ti.u8, shape=(self.nx, self.ny))
         self.static_type_field.from_numpy(types)
+        # the static owners, to which the nodes a mobile disc leaves go back (coupling.py)
+        self.static_owner_field = ti.field(ti.i32, shape=(self.nx, self.ny) if self.moving_solids else (1, 1))
+        if self.moving_solids:
+            self.static_owner_field.from_numpy(owner)
         self.static_types = types
         self.static_owner = owner
         self.has_solids = bool(mask.any()) or self.moving_solids
@@ -366,10 +440,6 @@ class FluidModel:
         if self.psm:
             self.static_fraction.from_numpy(fraction.astype(runtime.numpy_float()))
             self.static_fraction_owner.from_numpy(fraction_owner.astype(np.int32))
-        self.node_type = ti.field(ti.u8, shape=(self.nx, self.ny))
-        self.owner = ti.field(ti.i32, shape=(self.nx, self.ny))  # particle index of solid nodes, -1 if none
-        self.node_type.from_numpy(types)
-        self.owner.from_numpy(owner)
         nodes = special_node_list(types, extra)
         self.n_special = len(nodes)
         self.special_nodes = ti.Vector.field(2, ti.i32, shape=max(self.n_special, 1))
@@ -377,41 +447,29 @@ class FluidModel:
         body = wall_bodies(nodes, types, owner, self.domain, exempt, link_owner)
         self.special_body = ti.field(ti.i32, shape=max(self.n_special, 1))
         self.special_body.from_numpy(body if len(body) else np.full(1, -1, np.int32))
-        # per wall body: its wall nodes (the static ones counted here, the mobile discs' by the
-        # coupling each step) and the mass its closure created this step (created minus dropped)
         n_discs = self.discs.capacity if self.discs is not None else int(owner.max(initial=-1)) + 1
         self.n_bodies = WallBody.DISCS + max(n_discs, 0)
-        counts = np.bincount(body[body >= 0], minlength=self.n_bodies).astype(np.int32)
-        self.body_nodes = ti.field(ti.i32, shape=self.n_bodies)
-        self.body_nodes.from_numpy(counts)
-        self.body_mass = ti.field(float, shape=self.n_bodies)
-        # per disc: the force and torque on it from its bounce-back links or PSM cells this step
-        self.link_force = ti.Vector.field(2, float, shape=max(n_discs, 1))
-        self.link_torque = ti.field(float, shape=max(n_discs, 1))
-        # the moving discs' boundary nodes, listed each step by the coupling's reconstruction:
-        # Inamuro wall nodes, fluid nodes with links into a disc, or PSM cells; with their disc,
-        # their covered fraction (PSM) and a stamp (the coupling's step count) on the nodes listed
-        self.surface_nodes = ti.Vector.field(2, ti.i32, shape=max(int(surface_capacity), 1))
-        self.surface_owner = ti.field(ti.i32, shape=max(int(surface_capacity), 1))
-        self.surface_fraction = ti.field(float, shape=max(int(surface_capacity), 1) if self.psm else 1)
-        self.surface_stamp = ti.field(ti.i32, shape=(self.nx, self.ny) if self.moving_solids else (1, 1))
-        self.surface_tick = ti.field(ti.i32, shape=())
-        self.n_surface = ti.field(ti.i32, shape=())
+        # per wall body, its static wall nodes (the mobile discs' are counted by the coupling each step)
+        self.static_body_nodes = np.bincount(body[body >= 0], minlength=self.n_bodies).astype(np.int32)
         self.surface_capacity = int(surface_capacity)
-        # per entry of the special-node loop (static nodes, then the discs' listed nodes): the
-        # mass its closure created and the body it is booked to (-1: none), summed per body after
-        # the loop in the entries' order on a CPU, so that the sum does not depend on threads
-        entries = max(self.n_special, 1) + max(self.surface_capacity, 1)
-        self.closure_mass = ti.field(float, shape=entries)
-        self.closure_body = ti.field(ti.i32, shape=entries)
+        # On a CPU each wall body's closure mass is summed in the entries' order (sum_closure_mass).
         self.ordered_sums = ti.lang.impl.current_cfg().arch in (ti.x64, ti.arm64)
-        # lane blocks (x, j) whose moments the force scheme reads this step (1) or not (0)
-        self.moment_blocks = ti.field(ti.u8, shape=(self.nx, self.blocks) if self.record_moments else (1, 1))
+        self.layout = StateLayout(
+            nx=self.nx, ny=self.ny, moving_solids=self.moving_solids, psm=self.psm, record_moments=self.record_moments,
+            surface_capacity=self.surface_capacity, interior_capacity=int(interior_capacity), n_bodies=self.n_bodies,
+            n_discs=max(n_discs, 0), entries=max(self.n_special, 1) + max(self.surface_capacity, 1))
 
     # ------------------------------------------------------------------ state
     def make_state(self, rho: np.ndarray | float = 1.0, velocity: np.ndarray | None = None) -> FluidState:
         """A state at equilibrium with the given density (nx, ny) and velocity (nx, ny, 2)."""
-        state = FluidState(self.nx, self.ny)
+        state = FluidState(self.layout)
+        state.node_type.from_numpy(self.static_types)
+        state.owner.from_numpy(self.static_owner)
+        state.delta_rho[None] = 3.0 * self.domain.pressure_drop  # p = rho/3
+        state.body_nodes.from_numpy(self.static_body_nodes)
+        owners = self.static_owner[self.static_types == NodeType.SOLID]
+        state.solid_nodes.from_numpy(np.bincount(owners[owners >= 0], minlength=state.solid_nodes.shape[0])
+                                     [: state.solid_nodes.shape[0]].astype(np.int32))
         rho = np.broadcast_to(np.asarray(rho, dtype=np.float64), (self.nx, self.ny))
         u = np.zeros((self.nx, self.ny, 2)) if velocity is None else np.asarray(velocity, dtype=np.float64)
         g = equilibrium_numpy(rho, u[..., 0], u[..., 1]) - np.asarray(WEIGHTS).reshape(Q, 1, 1)
@@ -423,67 +481,66 @@ class FluidModel:
     # ------------------------------------------------------------------ step
     def step(self, state: FluidState) -> None:
         """One LBM step on static geometry: stream + collide in the interior, then the special nodes."""
-        self._step(state.f, state.parity, state.drho, state.velocity, state.pi)
+        self._step(state, state.parity)
         state.swap()
         state.steps_done += 1
 
     @ti.kernel
-    def _step(self, f: ti.template(), parity: int, drho: ti.template(), vel: ti.template(), pi: ti.template()):
-        self.fluid_stages(f, parity, drho, vel, pi)
+    def _step(self, s: ti.template(), parity: int):
+        self.fluid_stages(s, parity)
 
     @ti.func
-    def fluid_stages(self, f: ti.template(), parity: int, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+    def fluid_stages(self, s: ti.template(), parity: int):
         """The LBM step as loops of one kernel: the interior, then the special nodes, then the walls'
         mass balance (the moving discs' is the coupling's)."""
-        self.clear_wall_mass()
-        self.stream_collide_interior(f, parity, drho, vel, pi)
-        self.update_special_nodes(f, parity, drho, vel, pi)
-        self.return_wall_mass(f, 1 - parity)
+        self.clear_wall_mass(s)
+        self.stream_collide_interior(s, parity)
+        self.update_special_nodes(s, parity)
+        self.return_wall_mass(s, 1 - parity)
 
     @ti.func
-    def get(self, f: ti.template(), b: int, i: ti.template(), x: int, y: int):
+    def get(self, s: ti.template(), b: int, i: ti.template(), x: int, y: int):
         """Population i of node (x, y) in buffer b."""
-        return f[b, i, x, y // self.lanes][y % self.lanes]
+        return s.f[b, i, x, y // self.lanes][y % self.lanes]
 
     @ti.func
-    def put(self, f: ti.template(), b: int, i: ti.template(), x: int, y: int, value):
-        f[b, i, x, y // self.lanes][y % self.lanes] = value
+    def put(self, s: ti.template(), b: int, i: ti.template(), x: int, y: int, value):
+        s.f[b, i, x, y // self.lanes][y % self.lanes] = value
 
     @ti.func
-    def pull(self, f: ti.template(), b: int, x: int, y: int) -> vec9:
+    def pull(self, s: ti.template(), b: int, x: int, y: int) -> vec9:
         """The nine populations arriving at an interior node from buffer b (no wrap needed)."""
         g = vec9(0.0)
         for i in ti.static(range(Q)):
-            g[i] = self.get(f, b, i, x - CX[i], y - CY[i])
+            g[i] = self.get(s, b, i, x - CX[i], y - CY[i])
         return g
 
     @ti.func
-    def pull_lanes(self, f: ti.template(), b: int, i: ti.template(), x: int, j: int):
+    def pull_lanes(self, s: ti.template(), b: int, i: ti.template(), x: int, j: int):
         """Population i arriving at the self.lanes nodes of block j of column x: the block of column
         x - c_x, shifted by one lane for c_y = +-1 with the neighbouring block's edge lane."""
-        source = f[b, i, x - CX[i], j]
+        source = s.f[b, i, x - CX[i], j]
         if ti.static(CY[i] == 1):  # lane l takes node y - 1
-            below = f[b, i, x - CX[i], j - 1]
+            below = s.f[b, i, x - CX[i], j - 1]
             source = ti.Vector([below[self.lanes - 1]] + [source[l - 1] for l in ti.static(range(1, self.lanes))])
         elif ti.static(CY[i] == -1):  # lane l takes node y + 1
-            above = f[b, i, x - CX[i], j + 1]
+            above = s.f[b, i, x - CX[i], j + 1]
             source = ti.Vector([source[l + 1] for l in ti.static(range(self.lanes - 1))] + [above[0]])
         return source
 
     @ti.func
-    def store(self, f: ti.template(), b_in: int, x: int, y: int, g: vec9, out: vec9, drho_node: float,
-              u: tm.vec2, drho: ti.template(), vel: ti.template(), pi: ti.template()):
+    def store(self, s: ti.template(), b_in: int, x: int, y: int, g: vec9, out: vec9, drho_node: float,
+              u: tm.vec2):
         """Write post-collision populations; with moving solids also the pre-collision moments."""
         for i in ti.static(range(Q)):
-            self.put(f, 1 - b_in, i, x, y, out[i])
+            self.put(s, 1 - b_in, i, x, y, out[i])
         if ti.static(self.record_moments):
-            drho[x, y] = drho_node
-            vel[x, y] = u
-            pi[x, y] = second_moment(g)
+            s.drho[x, y] = drho_node
+            s.velocity[x, y] = u
+            s.pi[x, y] = second_moment(g)
 
     @ti.func
-    def stream_collide_interior(self, f: ti.template(), b_in: int, drho: ti.template(), vel: ti.template(),
-                                pi: ti.template()):
+    def stream_collide_interior(self, s: ti.template(), b_in: int):
         """Interior nodes: plain pull streaming and collision (solid nodes set to rest).
 
         Whole lane blocks away from the bottom and top rows run as vectors; the rest of the first
@@ -495,53 +552,51 @@ class FluidModel:
         tail_start = ti.max(last * self.lanes, self.lanes)  # and tail_start .. ny - 2 (last block)
         for x in range(1, self.nx - 1):  # parallel over columns
             for j in range(1, last):  # serial along y, a block of self.lanes nodes at a time
-                self.collide_block(f, b_in, x, j, force, drho, vel, pi)
+                self.collide_block(s, b_in, x, j, force)
             for y in range(1, head_end):
-                self.collide_node(f, b_in, x, y, force, drho, vel, pi)
+                self.collide_node(s, b_in, x, y, force)
             for y in range(tail_start, self.ny - 1):
-                self.collide_node(f, b_in, x, y, force, drho, vel, pi)
+                self.collide_node(s, b_in, x, y, force)
 
     @ti.func
-    def collide_node(self, f: ti.template(), b_in: int, x: int, y: int, force: tm.vec2, drho: ti.template(),
-                     vel: ti.template(), pi: ti.template()):
-        g = self.pull(f, b_in, x, y)
+    def collide_node(self, s: ti.template(), b_in: int, x: int, y: int, force: tm.vec2):
+        g = self.pull(s, b_in, x, y)
         out, drho_node, u = self.collision.collide(g, force)
         if ti.static(self.has_solids):
-            if self.node_type[x, y] == NodeType.SOLID:
+            if s.node_type[x, y] == NodeType.SOLID:
                 out = vec9(0.0)
-        self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
+        self.store(s, b_in, x, y, g, out, drho_node, u)
 
     @ti.func
-    def collide_block(self, f: ti.template(), b_in: int, x: int, j: int, force: tm.vec2, drho: ti.template(),
-                      vel: ti.template(), pi: ti.template()):
-        g = [self.pull_lanes(f, b_in, i, x, j) for i in ti.static(range(Q))]
+    def collide_block(self, s: ti.template(), b_in: int, x: int, j: int, force: tm.vec2):
+        g = [self.pull_lanes(s, b_in, i, x, j) for i in ti.static(range(Q))]
         o0, o1, o2, o3, o4, o5, o6, o7, o8, drho_v, ux, uy = self.collision.collide_lanes(
             g[0], g[1], g[2], g[3], g[4], g[5], g[6], g[7], g[8], force)
         out = [o0, o1, o2, o3, o4, o5, o6, o7, o8]
         if ti.static(self.has_solids):
-            fluid = ti.Vector([ti.cast(self.node_type[x, j * self.lanes + l] != NodeType.SOLID, ti.i32)
+            fluid = ti.Vector([ti.cast(s.node_type[x, j * self.lanes + l] != NodeType.SOLID, ti.i32)
                                for l in ti.static(range(self.lanes))])
             for i in ti.static(range(Q)):
                 out[i] = ti.select(fluid, out[i], 0.0)
         for i in ti.static(range(Q)):
-            f[1 - b_in, i, x, j] = out[i]
+            s.f[1 - b_in, i, x, j] = out[i]
         if ti.static(self.record_moments):
-            if self.moment_blocks[x, j] != 0:  # a force stencil reads this block
+            if s.moment_blocks[x, j] != 0:  # a force stencil reads this block
                 pxx = 1.0 / 3.0 + g[1] + g[3] + g[5] + g[6] + g[7] + g[8]
                 pyy = 1.0 / 3.0 + g[2] + g[4] + g[5] + g[6] + g[7] + g[8]
                 pxy = g[5] - g[6] + g[7] - g[8]
                 for l in ti.static(range(self.lanes)):
                     y = j * self.lanes + l
-                    drho[x, y] = drho_v[l]
-                    vel[x, y] = tm.vec2(ux[l], uy[l])
-                    pi[x, y] = tm.vec3(pxx[l], pxy[l], pyy[l])
+                    s.drho[x, y] = drho_v[l]
+                    s.velocity[x, y] = tm.vec2(ux[l], uy[l])
+                    s.pi[x, y] = tm.vec3(pxx[l], pxy[l], pyy[l])
 
     @ti.func
-    def request_moments(self, x: int, y: int, value: ti.u8):
+    def request_moments(self, s: ti.template(), x: int, y: int, value: ti.u8):
         """Ask for the moments of the lane block holding node (x, y) (value 1) or stop asking (0)."""
         x, y, inside, _ = self.domain.wrap_node(x, y)
         if inside:
-            self.moment_blocks[x, y // self.lanes] = value
+            s.moment_blocks[x, y // self.lanes] = value
 
     @ti.func
     def face_wall_velocity(self, x: int, y: int) -> tm.vec2:
@@ -564,16 +619,16 @@ class FluidModel:
         return u
 
     @ti.func
-    def profile_factor(self, face: ti.template(), s: int) -> float:
-        """The face wall's velocity at node s along it over its peak (boundary.WallProfile)."""
+    def profile_factor(self, face: ti.template(), along: int) -> float:
+        """The face wall's velocity at node ``along`` it over its peak (boundary.WallProfile)."""
         factor = 1.0
         if ti.static(self.profile_span[face] > 0):
             span = ti.static(float(self.profile_span[face]))
-            factor = 4.0 * s * (span - s) / (span * span)
+            factor = 4.0 * along * (span - along) / (span * span)
         return factor
 
     @ti.func
-    def pull_node(self, f: ti.template(), b_in: int, x: int, y: int):
+    def pull_node(self, s: ti.template(), b_in: int, x: int, y: int):
         """The populations arriving at node (x, y) from buffer b_in: (g, unknown, blocked,
         from_face). A source that is solid or beyond a wall face leaves its direction unknown and
         blocked (the node's own population opp(i) streams into the solid and is dropped).
@@ -589,11 +644,11 @@ class FluidModel:
         from_face = False
         for i in ti.static(range(Q)):
             sx, sy, inside, periods = self.domain.wrap_node(x - CX[i], y - CY[i])
-            if inside and self.node_type[sx, sy] != NodeType.SOLID:
+            if inside and s.node_type[sx, sy] != NodeType.SOLID:
                 jump = 0.0
                 if ti.static(self.with_pressure_jump):
-                    jump = self.domain.density_jump(periods, self.delta_rho[None]) * WEIGHTS[i]
-                g[i] = self.get(f, b_in, i, sx, sy) + jump
+                    jump = self.domain.density_jump(periods, s.delta_rho[None]) * WEIGHTS[i]
+                g[i] = self.get(s, b_in, i, sx, sy) + jump
             else:
                 unknown[i] = 1.0
                 blocked[i] = 1.0
@@ -602,8 +657,7 @@ class FluidModel:
         return g, unknown, blocked, from_face
 
     @ti.func
-    def update_node(self, f: ti.template(), b_in: int, x: int, y: int, body: int, entry: int, drho: ti.template(),
-                    vel: ti.template(), pi: ti.template()):
+    def update_node(self, s: ti.template(), b_in: int, x: int, y: int, body: int, entry: int):
         """Pull, close unknown directions, collide, store: any node, at any position; ``entry``
         is its place in the special-node loop, where its closure mass is booked.
 
@@ -622,46 +676,46 @@ class FluidModel:
         created at one end of the lid and dropped at the other; summed over the walls it is the
         closure's small net mass error, which this returns.
         """
-        g, unknown, blocked, from_face = self.pull_node(f, b_in, x, y)
+        g, unknown, blocked, from_face = self.pull_node(s, b_in, x, y)
         u_wall = tm.vec2(0.0)
         if from_face:
             u_wall = self.face_wall_velocity(x, y)
         if ti.static(self.has_solids):
-            if self.node_type[x, y] == NodeType.BOUNDARY:
+            if s.node_type[x, y] == NodeType.BOUNDARY:
                 # A wall node on a solid's surface: every population arriving from the solid side
                 # of the surface (c_i . n > 0, n the outward normal) is unknown, as on a flat wall,
                 # also where it comes from another wall node of the staircase.
-                normal = self.surface_normal(x, y)
+                normal = self.surface_normal(s, x, y)
                 for i in ti.static(range(1, Q)):
                     if CX[i] * normal[0] + CY[i] * normal[1] > 1e-6:
                         unknown[i] = 1.0
                 if ti.static(self.moving_solids):
-                    if self.moving_wall_node(x, y):
-                        u_wall = self.solids.velocity_at(self.owner[x, y], tm.vec2(x, y))
+                    if self.moving_wall_node(s, x, y):
+                        u_wall = self.solids.velocity_at(s.owner[x, y], tm.vec2(x, y))
                 if ti.static(self.exact_surface):
-                    if self.owner[x, y] >= 0:  # a disc's or a fixed grain's wall node
-                        u_wall = self.wall_target(f, b_in, x, y, self.owner[x, y])
+                    if s.owner[x, y] >= 0:  # a disc's or a fixed grain's wall node
+                        u_wall = self.wall_target(s, b_in, x, y, s.owner[x, y])
         if unknown.sum() > 0:
             g_here = vec9(0.0)
             for i in ti.static(range(Q)):
-                g_here[i] = self.get(f, b_in, i, x, y)
+                g_here[i] = self.get(s, b_in, i, x, y)
             replaced = unknown
             closed = g
             if ti.static(self.links):
-                closed, unknown = self.bounce_back_links(f, b_in, x, y, closed, unknown, g_here)
+                closed, unknown = self.bounce_back_links(s, b_in, x, y, closed, unknown, g_here)
             if unknown.sum() > 0:
                 closed = inamuro_closure(closed, unknown, u_wall, g_here, 0.5 * tm.vec2(self.force))
             surplus = 0.0  # created minus dropped, in deviations (the w_i cancel)
             for i in ti.static(range(Q)):
                 surplus += replaced[i] * (closed[i] - g[i]) - blocked[i] * g_here[OPP[i]]
             if body >= 0:
-                self.book_closure_mass(entry, body, surplus)
+                self.book_closure_mass(s, entry, body, surplus)
             g = closed
         out, drho_node, u = self.collision.collide(g, tm.vec2(self.force))
-        self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
+        self.store(s, b_in, x, y, g, out, drho_node, u)
 
     @ti.func
-    def wall_target(self, f: ti.template(), b_in: int, x: int, y: int, p: int) -> tm.vec2:
+    def wall_target(self, s: ti.template(), b_in: int, x: int, y: int, p: int) -> tm.vec2:
         """The geometry-aware Inamuro wall: the velocity wall node (x, y) of disc p is closed at,
         so that the no-slip point lies on the disc's exact surface, not on the node.
 
@@ -672,19 +726,19 @@ class FluidModel:
         surface's rigid velocity and that sample is evaluated at s
         (solid_links.surface_target_velocity). Where the probe's stencil holds no fluid (another
         solid in the way), the node falls back to the rigid velocity at its surface point."""
-        offset = self.domain.min_image(tm.vec2(x, y) - self.discs.pos[p])
+        offset = self.domain.min_image(tm.vec2(x, y) - self.discs.state.pos[p])
         normal = offset.normalized(1e-12)
-        depth = offset.norm() - self.discs.radius[p]
+        depth = offset.norm() - self.discs.props.radius[p]
         surface = tm.vec2(x, y) - depth * normal
         u_wall = self.discs.velocity_at(p, surface)
-        u_probe, found = self.probe_velocity(f, b_in, surface + ti.static(SURFACE_PROBE) * normal)
+        u_probe, found = self.probe_velocity(s, b_in, surface + ti.static(SURFACE_PROBE) * normal)
         target = u_wall
         if found:
             target = surface_target_velocity(u_wall, u_probe, depth, ti.static(SURFACE_PROBE))
         return target
 
     @ti.func
-    def probe_velocity(self, f: ti.template(), b_in: int, point: tm.vec2):
+    def probe_velocity(self, s: ti.template(), b_in: int, point: tm.vec2):
         """The fluid velocity at a point, bilinear over the non-solid nodes of its stencil (their
         weights renormalised), from buffer b_in's post-collision populations: u = (j* - F/2)/rho
         (Guo forcing). Returns (u, found), found False when solids hold over half the weight."""
@@ -698,21 +752,21 @@ class FluidModel:
             ox, oy = ti.static(corner % 2, corner // 2)
             sx, sy, inside, periods = self.domain.wrap_node(x0 + ox, y0 + oy)
             if inside:
-                if self.node_type[sx, sy] != NodeType.SOLID:
+                if s.node_type[sx, sy] != NodeType.SOLID:
                     w = (tx if ox else 1.0 - tx) * (ty if oy else 1.0 - ty)
                     g = vec9(0.0)
                     for i in ti.static(range(Q)):
-                        g[i] = self.get(f, b_in, i, sx, sy)
+                        g[i] = self.get(s, b_in, i, sx, sy)
                     rho = 1.0 + g.sum()
                     if ti.static(self.with_pressure_jump):
-                        rho += self.domain.density_jump(periods, self.delta_rho[None])
+                        rho += self.domain.density_jump(periods, s.delta_rho[None])
                     u += w * (momentum(g) - 0.5 * tm.vec2(self.force)) / rho
                     weight += w
         found = weight >= 0.5
         return u / ti.max(weight, 1e-12), found
 
     @ti.func
-    def bounce_back_links(self, f: ti.template(), b_in: int, x: int, y: int, g: vec9, unknown: vec9, g_here: vec9):
+    def bounce_back_links(self, s: ti.template(), b_in: int, x: int, y: int, g: vec9, unknown: vec9, g_here: vec9):
         """Fill the directions arriving from a disc's solid node by the interpolated bounce-back of
         Bouzidi, Firdaouss & Lallemand (2001) on the link, and book the momentum the link exchanges
         with the disc (its force and torque this step).
@@ -727,34 +781,33 @@ class FluidModel:
             if unknown[i] != 0.0:
                 sx, sy, inside, _ = self.domain.wrap_node(x - CX[i], y - CY[i])
                 if inside:
-                    p = self.owner[sx, sy]
+                    p = s.owner[sx, sy]
                     if p >= 0:
                         o = ti.static(OPP[i])
                         c_o = tm.vec2(CX[o], CY[o])
-                        offset = self.domain.min_image(tm.vec2(x, y) - self.discs.pos[p])
-                        q = link_fraction(offset, c_o, self.discs.radius[p])
+                        offset = self.domain.min_image(tm.vec2(x, y) - self.discs.state.pos[p])
+                        q = link_fraction(offset, c_o, self.discs.props.radius[p])
                         bx, by, behind_inside, periods = self.domain.wrap_node(x + CX[i], y + CY[i])
                         behind_ok = 0
                         out_behind = 0.0
                         if behind_inside:
-                            if self.node_type[bx, by] != NodeType.SOLID:
+                            if s.node_type[bx, by] != NodeType.SOLID:
                                 behind_ok = 1
-                                out_behind = self.get(f, b_in, o, bx, by)
+                                out_behind = self.get(s, b_in, o, bx, by)
                                 if ti.static(self.with_pressure_jump):
-                                    out_behind += self.domain.density_jump(periods, self.delta_rho[None]) * WEIGHTS[o]
+                                    out_behind += self.domain.density_jump(periods, s.delta_rho[None]) * WEIGHTS[o]
                         point = tm.vec2(x, y) + q * c_o
                         u_w = self.discs.velocity_at(p, point)
                         moving = 6.0 * WEIGHTS[i] * (CX[i] * u_w[0] + CY[i] * u_w[1])
                         g[i] = bfl_population(q, g_here[o], out_behind, g_here[i], moving, behind_ok)
                         unknown[i] = 0.0
                         exchange = (g_here[o] + g[i] + 2.0 * WEIGHTS[i]) * c_o
-                        ti.atomic_add(self.link_force[p], exchange)
-                        ti.atomic_add(self.link_torque[p], cross2(offset + q * c_o, exchange))
+                        ti.atomic_add(s.link_force[p], exchange)
+                        ti.atomic_add(s.link_torque[p], cross2(offset + q * c_o, exchange))
         return g, unknown
 
     @ti.func
-    def update_psm_node(self, f: ti.template(), b_in: int, x: int, y: int, p: int, fraction: float, entry: int,
-                        drho: ti.template(), vel: ti.template(), pi: ti.template()):
+    def update_psm_node(self, s: ti.template(), b_in: int, x: int, y: int, p: int, fraction: float, entry: int):
         """A node whose cell disc p covers by ``fraction``: the partially saturated collision of
         Noble & Torczynski (1998),
 
@@ -765,16 +818,16 @@ class FluidModel:
         solid term conserves mass; the momentum it gives the fluid, B sum_i Omega_i^s c_i, is
         taken from the disc (its force and torque this step). Directions from wall faces are
         closed first, as at any node."""
-        g, unknown, blocked, from_face = self.pull_node(f, b_in, x, y)
+        g, unknown, blocked, from_face = self.pull_node(s, b_in, x, y)
         if unknown.sum() > 0:  # a PSM cell on a wall face: the face's closure first, its mass booked
             g_here = vec9(0.0)
             for i in ti.static(range(Q)):
-                g_here[i] = self.get(f, b_in, i, x, y)
+                g_here[i] = self.get(s, b_in, i, x, y)
             closed = inamuro_closure(g, unknown, self.face_wall_velocity(x, y), g_here, 0.5 * tm.vec2(self.force))
             surplus = 0.0
             for i in ti.static(range(Q)):
                 surplus += unknown[i] * (closed[i] - g[i]) - blocked[i] * g_here[OPP[i]]
-            self.book_closure_mass(entry, WallBody.FACES, surplus)
+            self.book_closure_mass(s, entry, WallBody.FACES, surplus)
             g = closed
         out, drho_node, u = self.collision.collide(g, tm.vec2(self.force))
         weight = psm_weight(fraction, ti.static(self.cfg.tau))
@@ -790,18 +843,18 @@ class FluidModel:
         # The Guo source acts on the fluid's share (1 - B) only; the gradient a body force stands
         # for acts on the solid's share B too, as on the solid nodes of the other couplings.
         taken = gain - weight * tm.vec2(self.force)
-        ti.atomic_add(self.link_force[p], -taken)
-        ti.atomic_add(self.link_torque[p], -cross2(self.domain.min_image(tm.vec2(x, y) - self.discs.pos[p]), taken))
-        self.store(f, b_in, x, y, g, out, drho_node, u, drho, vel, pi)
+        ti.atomic_add(s.link_force[p], -taken)
+        ti.atomic_add(s.link_torque[p], -cross2(self.domain.min_image(tm.vec2(x, y) - self.discs.state.pos[p]), taken))
+        self.store(s, b_in, x, y, g, out, drho_node, u)
 
     @ti.func
-    def surface_normal(self, x: int, y: int) -> tm.vec2:
+    def surface_normal(self, s: ti.template(), x: int, y: int) -> tm.vec2:
         """Outward normal of the solid at a wall node: radial for a moving disc, stored for static solids."""
         n = self.static_normal[x, y]
         if ti.static(self.moving_solids):
-            p = self.owner[x, y]
+            p = s.owner[x, y]
             if p >= 0 and self.static_type_of(x, y) != NodeType.BOUNDARY:
-                n = self.domain.min_image(tm.vec2(x, y) - self.solids.pos[p]).normalized(1e-12)
+                n = self.domain.min_image(tm.vec2(x, y) - self.solids.state.pos[p]).normalized(1e-12)
         return n
 
     @ti.func
@@ -809,65 +862,63 @@ class FluidModel:
         return self.static_type_field[x, y]
 
     @ti.func
-    def moving_wall_node(self, x: int, y: int) -> bool:
+    def moving_wall_node(self, s: ti.template(), x: int, y: int) -> bool:
         """A boundary node of a moving disc (listed in surface_nodes this step)."""
         moving = False
         if ti.static(self.moving_solids):
-            moving = self.surface_stamp[x, y] == self.surface_tick[None]
+            moving = s.surface_stamp[x, y] == s.surface_tick[None]
         return moving
 
     @ti.func
-    def update_special_nodes(self, f: ti.template(), b_in: int, drho: ti.template(), vel: ti.template(),
-                             pi: ti.template()):
+    def update_special_nodes(self, s: ti.template(), b_in: int):
         """Domain edges and static wall nodes (listed once at set-up), then the moving discs'
         boundary nodes (listed each step by the coupling): one loop, so the closure is compiled once."""
-        for n in range(self.n_special + self.n_surface[None]):
-            self.closure_body[n] = -1
+        for n in range(self.n_special + s.n_surface[None]):
+            s.closure_body[n] = -1
             node = ti.Vector([0, 0])
             if n < self.n_special:
                 node = self.special_nodes[n]
             else:
-                node = self.surface_nodes[n - self.n_special]
+                node = s.surface_nodes[n - self.n_special]
             x, y = node[0], node[1]
-            if self.node_type[x, y] == NodeType.SOLID:
+            if s.node_type[x, y] == NodeType.SOLID:
                 for i in ti.static(range(Q)):
-                    self.put(f, 1 - b_in, i, x, y, 0.0)
+                    self.put(s, 1 - b_in, i, x, y, 0.0)
             elif n >= self.n_special:
                 k = n - self.n_special
                 if ti.static(self.psm):
-                    self.update_psm_node(f, b_in, x, y, self.surface_owner[k], self.surface_fraction[k], n,
-                                         drho, vel, pi)
+                    self.update_psm_node(s, b_in, x, y, s.surface_owner[k], s.surface_fraction[k], n)
                 else:
-                    self.update_node(f, b_in, x, y, WallBody.DISCS + self.surface_owner[k], n, drho, vel, pi)
-            elif not self.moving_wall_node(x, y):  # those are in the second list
+                    self.update_node(s, b_in, x, y, WallBody.DISCS + s.surface_owner[k], n)
+            elif not self.moving_wall_node(s, x, y):  # those are in the second list
                 if ti.static(self.psm):
                     if self.static_fraction[x, y] > 0.0:
-                        self.update_psm_node(f, b_in, x, y, self.static_fraction_owner[x, y],
-                                             self.static_fraction[x, y], n, drho, vel, pi)
+                        self.update_psm_node(s, b_in, x, y, self.static_fraction_owner[x, y],
+                                             self.static_fraction[x, y], n)
                     else:
-                        self.update_node(f, b_in, x, y, self.special_body[n], n, drho, vel, pi)
+                        self.update_node(s, b_in, x, y, self.special_body[n], n)
                 else:
-                    self.update_node(f, b_in, x, y, self.special_body[n], n, drho, vel, pi)
-        self.sum_closure_mass()
+                    self.update_node(s, b_in, x, y, self.special_body[n], n)
+        self.sum_closure_mass(s)
 
     @ti.func
-    def book_closure_mass(self, entry: int, body: int, surplus: float):
-        self.closure_mass[entry] = surplus
-        self.closure_body[entry] = body
+    def book_closure_mass(self, s: ti.template(), entry: int, body: int, surplus: float):
+        s.closure_mass[entry] = surplus
+        s.closure_body[entry] = body
 
     @ti.func
-    def sum_closure_mass(self):
+    def sum_closure_mass(self, s: ti.template()):
         """Each wall body's closure mass, the sum of its entries' (:meth:`update_node`): in the
         entries' order on a CPU (one thread: a few thousand additions), so that a run repeats bit
         for bit whatever the thread count; with atomic additions on a GPU, whose order varies."""
         ti.loop_config(serialize=ti.static(self.ordered_sums))
-        for n in range(self.n_special + self.n_surface[None]):
-            body = self.closure_body[n]
+        for n in range(self.n_special + s.n_surface[None]):
+            body = s.closure_body[n]
             if body >= 0:
-                self.body_mass[body] += self.closure_mass[n]
+                s.body_mass[body] += s.closure_mass[n]
 
     @ti.func
-    def return_wall_mass(self, f: ti.template(), b_out: int):
+    def return_wall_mass(self, s: ti.template(), b_out: int):
         """Each static wall body's closure mass back out of its wall nodes (in buffer ``b_out``,
         just written), in equal shares (:meth:`take_mass`)."""
         for n in range(self.n_special):
@@ -877,59 +928,56 @@ class FluidModel:
                 u_wall = tm.vec2(0.0)
                 if self.static_type_of(node[0], node[1]) != NodeType.BOUNDARY:
                     u_wall = self.face_wall_velocity(node[0], node[1])
-                self.take_mass(f, b_out, node[0], node[1], self.body_mass[body] / self.body_nodes[body], u_wall)
+                self.take_mass(s, b_out, node[0], node[1], s.body_mass[body] / s.body_nodes[body], u_wall)
 
     @ti.func
-    def take_mass(self, f: ti.template(), b: int, x: int, y: int, mass: float, u_wall: tm.vec2):
+    def take_mass(self, s: ti.template(), b: int, x: int, y: int, mass: float, u_wall: tm.vec2):
         """Remove ``mass`` from wall node (x, y) as an equilibrium increment at its wall velocity,
         -mass w_i P_i(u_wall): the node keeps its velocity, and the momentum -mass u_wall goes to
         the wall (nothing at a wall at rest)."""
         usq = u_wall.dot(u_wall)
         for i in ti.static(range(Q)):
             cu = CX[i] * u_wall[0] + CY[i] * u_wall[1]
-            self.put(f, b, i, x, y, self.get(f, b, i, x, y) - mass * WEIGHTS[i] * equilibrium_polynomial(cu, usq))
+            self.put(s, b, i, x, y, self.get(s, b, i, x, y) - mass * WEIGHTS[i] * equilibrium_polynomial(cu, usq))
 
     @ti.func
-    def clear_wall_mass(self):
+    def clear_wall_mass(self, s: ti.template()):
         """A new step's books: the bodies' closure mass, the discs' link forces."""
         for body in range(self.n_bodies):
-            self.body_mass[body] = 0.0
-        for p in range(self.link_force.shape[0]):
-            self.link_force[p] = tm.vec2(0.0)
-            self.link_torque[p] = 0.0
+            s.body_mass[body] = 0.0
+        for p in range(s.link_force.shape[0]):
+            s.link_force[p] = tm.vec2(0.0)
+            s.link_torque[p] = 0.0
 
     # ------------------------------------------------------------------ moments
     @ti.kernel
-    def _moments(self, f: ti.template(), b: int, drho: ti.template(), velocity: ti.template()):
-        for x, y in drho:
-            if self.node_type[x, y] == NodeType.SOLID:
+    def _moments(self, s: ti.template(), b: int):
+        for x, y in s.drho:
+            if s.node_type[x, y] == NodeType.SOLID:
                 # a mobile disc's covered node holds fluid (coupling.py): its density, at rest
                 d = 0.0
                 if self.static_type_field[x, y] != NodeType.SOLID:
                     for i in ti.static(range(Q)):
-                        d += self.get(f, b, i, x, y)
-                drho[x, y] = d
-                velocity[x, y] = tm.vec2(0.0)
+                        d += self.get(s, b, i, x, y)
+                s.drho[x, y] = d
+                s.velocity[x, y] = tm.vec2(0.0)
             else:
                 g = vec9(0.0)
                 for i in ti.static(range(Q)):
-                    g[i] = self.get(f, b, i, x, y)
+                    g[i] = self.get(s, b, i, x, y)
                 d = density_deviation(g)
-                drho[x, y] = d
-                velocity[x, y] = (momentum(g) - 0.5 * tm.vec2(self.force)) / (1.0 + d)
+                s.drho[x, y] = d
+                s.velocity[x, y] = (momentum(g) - 0.5 * tm.vec2(self.force)) / (1.0 + d)
 
     def compute_moments(self, state: FluidState) -> None:
         """Fill state.drho and state.velocity from the current populations."""
-        self._moments(state.f, state.parity, state.drho, state.velocity)
+        self._moments(state, state.parity)
 
-    def set_pressure_drop(self, dp: float) -> None:
-        """Change the pressure drop per period (scenes driven by one); takes effect at the next step."""
+    def set_pressure_drop(self, state: FluidState, dp: float) -> None:
+        """Change the state's pressure drop per period (scenes driven by one); takes effect at the next step."""
         if not self.with_pressure_jump:
             raise ConfigError("this scene is not driven by a pressure drop; nothing to change")
-        self.delta_rho[None] = 3.0 * float(dp)
+        state.delta_rho[None] = 3.0 * float(dp)
 
-    def pressure_drop(self) -> float:
-        return self.delta_rho[None] / 3.0
-
-    def fluid_mask(self) -> np.ndarray:
-        return self.node_type.to_numpy() != NodeType.SOLID
+    def pressure_drop(self, state: FluidState) -> float:
+        return state.delta_rho[None] / 3.0

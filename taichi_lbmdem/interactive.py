@@ -75,10 +75,10 @@ class InteractiveRun:
             log.info("stepped to step %d", self.sim.step_count)
         elif key in (ui.UP, ui.DOWN):
             factor = 1.1 if key == ui.UP else 1 / 1.1
-            model = self.sim.model
+            model, state = self.sim.model, self.sim.state
             if model.with_pressure_jump:
-                model.set_pressure_drop(model.pressure_drop() * factor)
-                log.info("pressure drop %.4g", model.pressure_drop())
+                model.set_pressure_drop(state, model.pressure_drop(state) * factor)
+                log.info("pressure drop %.4g", model.pressure_drop(state))
         elif key == "p":
             self.save_screenshot()
         elif key == ui.ESCAPE:

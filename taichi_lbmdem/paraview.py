@@ -86,7 +86,7 @@ class VtkOutput:
         hl.imageToVTK(stem, origin=(0.0, 0.0, 0.0), spacing=(1.0, 1.0, 1.0), pointData={
             "density": _column(sim.density()),
             "velocity": (_column(velocity[..., 0]), _column(velocity[..., 1]), zero),
-            "node_type": _column(sim.model.node_type.to_numpy().astype(np.uint8)),
+            "node_type": _column(sim.state.node_type.to_numpy().astype(np.uint8)),
         })
 
     def _write_discs(self, stem: str) -> None:
@@ -100,7 +100,7 @@ class VtkOutput:
             "angle": _flat(snap["angle"]),
             "force": (_flat(snap["fx"]), _flat(snap["fy"]), zero),
             "torque": _flat(snap["torque"]),
-            "fixed": np.asarray(self.sim.particles.fixed_np[:n], np.int32),
+            "fixed": np.asarray(self.sim.particles.props.fixed_np[:n], np.int32),
         }
         _points_as_poly_data(stem, _flat(snap["x"]), _flat(snap["y"]), zero.copy(), arrays)
 

@@ -114,6 +114,70 @@ def check_periods(domain: Domain, diameter: np.ndarray, fixed: np.ndarray, spare
 
 
 @ti.data_oriented
+class DiscProperties:
+    """What stays fixed about the discs (lattice units, one entry per slot of ``capacity``).
+
+    Fields: radius, mass, inertia, inv_mass, inv_inertia (0 for fixed grains), fixed (i32),
+    f_body (vec2): gravity plus buoyancy; mobile_ids: the indices of the mobile discs, the first
+    ``mobile_count[None]`` of them. NumPy copies: diameter_np, mass_np, fixed_np (n entries).
+    A spare slot is filled between steps by :meth:`ParticleSystem.add_copy`, which adds a disc.
+    """
+
+    def __init__(self, capacity: int, mobile_capacity: int, diameter: np.ndarray, mass: np.ndarray,
+                 fixed: np.ndarray):
+        self.capacity = capacity
+        self.n = len(diameter)
+        self.diameter_np = diameter
+        self.mass_np = mass
+        self.fixed_np = fixed
+        self.n_mobile = int((~fixed).sum())
+        self.radius = ti.field(float, shape=capacity)
+        self.mass = ti.field(float, shape=capacity)
+        self.inertia = ti.field(float, shape=capacity)
+        self.inv_mass = ti.field(float, shape=capacity)
+        self.inv_inertia = ti.field(float, shape=capacity)
+        self.fixed = ti.field(ti.i32, shape=capacity)
+        self.f_body = ti.Vector.field(2, float, shape=capacity)
+        self.mobile_ids = ti.field(ti.i32, shape=max(mobile_capacity, 1))
+        self.mobile_count = ti.field(ti.i32, shape=())
+
+    def spare_template(self) -> int | None:
+        """The disc that spare slots copy: the first mobile one (None without mobile discs)."""
+        mobile = np.flatnonzero(~self.fixed_np[: self.capacity])
+        return int(mobile[0]) if len(mobile) else None
+
+
+@ti.data_oriented
+class DiscState:
+    """What changes: the discs' motion, the forces on them, and their contact history.
+
+    Fields (one entry per slot): pos, vel (vec2); angle, omega; f_hydro (vec2), t_hydro: the
+    hydrodynamic force and torque, written by the coupling once per fluid step; f_contact (vec2),
+    t_contact: the contact force and torque of the last sub-step; acc_prev (vec2), alpha_prev: the
+    accelerations of the last sub-step (the dashpots' velocity synchronisation); partner, history
+    (slot, max_contacts) and n_contacts: the contacts held after the last sub-step, with their
+    tangential spring elongations (the DEM's history). steps_done: fluid steps advanced.
+    """
+
+    def __init__(self, capacity: int, max_contacts: int):
+        n, k = capacity, max_contacts
+        self.pos = ti.Vector.field(2, float, shape=n)
+        self.vel = ti.Vector.field(2, float, shape=n)
+        self.angle = ti.field(float, shape=n)
+        self.omega = ti.field(float, shape=n)
+        self.f_hydro = ti.Vector.field(2, float, shape=n)
+        self.t_hydro = ti.field(float, shape=n)
+        self.f_contact = ti.Vector.field(2, float, shape=n)
+        self.t_contact = ti.field(float, shape=n)
+        self.acc_prev = ti.Vector.field(2, float, shape=n)
+        self.alpha_prev = ti.field(float, shape=n)
+        self.partner = ti.field(ti.i32, shape=(n, k))
+        self.history = ti.field(float, shape=(n, k))
+        self.n_contacts = ti.field(ti.i32, shape=n)
+        self.steps_done = 0
+
+
+@ti.data_oriented
 class ParticleSystem:
     """Rigid discs in a nx x ny lattice domain, with DEM contacts.
 
@@ -126,13 +190,11 @@ class ParticleSystem:
     contact: :class:`~taichi_lbmdem.dem.ContactParams`; schedule: "auto" (serial on a CPU,
     parallel otherwise), "serial" or "parallel".
 
-    Fields (n discs): pos, vel (vec2); angle, omega; radius, mass, inertia, inv_mass,
-    inv_inertia (0 for fixed grains); fixed (i32); f_hydro (vec2), t_hydro: hydrodynamic force and
-    torque, written by the coupling once per fluid step; f_contact (vec2), t_contact: contact
-    force and torque of the last sub-step (not computed for fixed grains); f_body (vec2): gravity
-    plus buoyancy; acc_prev (vec2), alpha_prev: the accelerations of the last sub-step.
-    mobile_ids: the indices of the mobile discs, the first ``mobile_count[None]`` of them.
-    Fields have room for ``spare`` more mobile discs, added between steps by :meth:`add_copy`.
+    The discs' data is split in two, each passed explicitly to the DEM: ``props``, the
+    :class:`DiscProperties` (radius, mass, inertia, fixed flag, body force, the mobile discs'
+    indices), and ``state``, the :class:`DiscState` (position, velocity, angle, angular velocity,
+    the forces of the last step, the contact history). Fields have room for ``spare`` more mobile
+    discs, added between steps by :meth:`add_copy`.
 
     Attributes: n, n_mobile (current counts), capacity, nx, ny, walls, periodic_x, periodic_y, has_body_force, schedule,
     contacts_possible (False for a lone mobile disc without walls or grains: no contact pass),
@@ -198,8 +260,7 @@ class ParticleSystem:
         if schedule not in ("auto", "serial", "parallel"):
             raise ConfigError(f"schedule={schedule!r} is unknown; use auto, serial or parallel")
 
-        self.n = n
-        self.capacity = n + max(int(spare), 0)
+        capacity = n + max(int(spare), 0)
         self.domain = domain
         self.nx, self.ny = domain.nx, domain.ny
         self.walls = frozenset(domain.walls)
@@ -240,12 +301,7 @@ class ParticleSystem:
         area = np.pi * diameter**2 / 4.0
         mass = density * area
         inertia = mass * diameter**2 / 8.0
-        self.pos_np = np.stack([x, y], axis=1)
-        self.diameter_np = diameter
-        self.mass_np = mass
-        self.fixed_np = fixed
         mobile = np.flatnonzero(~fixed).astype(np.int32)
-        self.n_mobile = len(mobile)
         body = (density - self.fluid_density)[:, None] * area[:, None] * np.asarray(gravity)[None, :]
         body[fixed] = 0.0
         self.has_body_force = bool(np.any(body != 0.0))
@@ -255,45 +311,37 @@ class ParticleSystem:
         self.schedule = schedule
         self.serial = schedule == "serial"
 
-        # fields
-        n = self.capacity
-        self.pos = ti.Vector.field(2, float, shape=n)
-        self.vel = ti.Vector.field(2, float, shape=n)
-        self.angle = ti.field(float, shape=n)
-        self.omega = ti.field(float, shape=n)
-        self.radius = ti.field(float, shape=n)
-        self.mass = ti.field(float, shape=n)
-        self.inertia = ti.field(float, shape=n)
-        self.inv_mass = ti.field(float, shape=n)
-        self.inv_inertia = ti.field(float, shape=n)
-        self.fixed = ti.field(ti.i32, shape=n)
-        self.f_hydro = ti.Vector.field(2, float, shape=n)
-        self.t_hydro = ti.field(float, shape=n)
-        self.f_contact = ti.Vector.field(2, float, shape=n)
-        self.t_contact = ti.field(float, shape=n)
-        self.f_body = ti.Vector.field(2, float, shape=n)
-        self.acc_prev = ti.Vector.field(2, float, shape=n)  # acceleration of the last sub-step
-        self.alpha_prev = ti.field(float, shape=n)  # angular acceleration of the last sub-step
-        self.mobile_ids = ti.field(ti.i32, shape=max(self.n_mobile + self.capacity - self.n, 1))
-        self.mobile_count = ti.field(ti.i32, shape=())
-        n = self.n
+        self.contact_params = contact if contact is not None else ContactParams()
+        self.contact_params.validate()
+        self.props = DiscProperties(capacity, len(mobile) + capacity - n, diameter, mass, fixed)
+        self.state = DiscState(capacity, int(self.contact_params.max_contacts))
 
         # one kernel fills everything (each from_numpy/fill would compile a kernel of its own)
         inv_mass = np.where(fixed, 0.0, 1.0 / mass)
         inv_inertia = np.where(fixed, 0.0, 1.0 / inertia)
         props = np.stack([radius, mass, inertia, inv_mass, inv_inertia, body[:, 0], body[:, 1]], axis=1)
         self._load_static(props.astype(runtime.numpy_float()), fixed.astype(np.int32), mobile, 0)
-        self.mobile_count[None] = self.n_mobile
+        self.props.mobile_count[None] = len(mobile)
         self.set_state(x=x, y=y, vx=vx, vy=vy, omega=omega, angle=np.zeros(n))
-
-        self.contact_params = contact if contact is not None else ContactParams()
-        self.dem = DEM(self, self.contact_params)
+        self.dem = DEM(self.props, self.state, domain, self.contact_params, np.stack([x, y], axis=1))
         # No walls, no grains and room for one mobile disc only: nothing to touch, so no contact
         # pass and no sub-cycling (one integration step per fluid step).
         self.contacts_possible = bool(self.walls) or bool(fixed.any()) or self.n_mobile + self.capacity - self.n >= 2
         self.n_substeps = self.dem.n_substeps if self.contacts_possible else 1
         self.dt_dem = self.dem.dt if self.contacts_possible else 1.0
-        self.steps_done = 0
+
+    @property
+    def n(self) -> int:
+        """Discs in use (grows by add_copy)."""
+        return self.props.n
+
+    @property
+    def n_mobile(self) -> int:
+        return self.props.n_mobile
+
+    @property
+    def capacity(self) -> int:
+        return self.props.capacity
 
     # ------------------------------------------------------------------ geometry
     @ti.func
@@ -310,10 +358,10 @@ class ParticleSystem:
         """
         u = tm.vec2(0.0)
         if p >= 0:  # noqa: SIM102 (Taichi's `and` does not short-circuit: fixed[-1] must not be read)
-            if self.fixed[p] == 0:
-                r = self.min_image(point - self.pos[p])
-                v = self.vel[p]
-                w = self.omega[p]
+            if self.props.fixed[p] == 0:
+                r = self.min_image(point - self.state.pos[p])
+                v = self.state.vel[p]
+                w = self.state.omega[p]
                 u = tm.vec2(v[0] - w * r[1], v[1] + w * r[0])
         return u
 
@@ -322,33 +370,19 @@ class ParticleSystem:
     def integrate(self, i: int, h: float):
         """Semi-implicit Euler for mobile disc i over h (see the module docstring); keeps the
         accelerations applied, for :meth:`point_velocities`."""
-        f = self.f_contact[i] + self.f_hydro[i]
+        f = self.state.f_contact[i] + self.state.f_hydro[i]
         if ti.static(self.has_body_force):
-            f += self.f_body[i]
-        a = f * self.inv_mass[i]
-        v = self.vel[i] + a * h
-        self.vel[i] = v
-        self.acc_prev[i] = a
-        self.pos[i] = self.domain.wrap(self.pos[i] + v * h)
-        alpha = (self.t_contact[i] + self.t_hydro[i]) * self.inv_inertia[i]
-        w = self.omega[i] + alpha * h
-        self.omega[i] = w
-        self.alpha_prev[i] = alpha
-        self.angle[i] += w * h
-
-    @ti.func
-    def point_velocities(self, p: int, lever_perp: tm.vec2, h: float):
-        """Velocity of a point of disc p, u + Omega lever_perp (lever_perp = z x r), both as stored
-        and synchronised with the positions: (u + h/2 a_prev) + (Omega + h/2 alpha_prev) lever_perp.
-
-        The stored velocity is the one the last drift used (a half step behind the positions in
-        the leapfrog reading); the synchronised one is a second-order estimate at the positions'
-        time and feeds the dashpots.
-        """
-        v = self.vel[p] + self.omega[p] * lever_perp
-        omega_sync = self.omega[p] + 0.5 * h * self.alpha_prev[p]
-        v_sync = (self.vel[p] + 0.5 * h * self.acc_prev[p]) + omega_sync * lever_perp
-        return v, v_sync
+            f += self.props.f_body[i]
+        a = f * self.props.inv_mass[i]
+        v = self.state.vel[i] + a * h
+        self.state.vel[i] = v
+        self.state.acc_prev[i] = a
+        self.state.pos[i] = self.domain.wrap(self.state.pos[i] + v * h)
+        alpha = (self.state.t_contact[i] + self.state.t_hydro[i]) * self.props.inv_inertia[i]
+        w = self.state.omega[i] + alpha * h
+        self.state.omega[i] = w
+        self.state.alpha_prev[i] = alpha
+        self.state.angle[i] += w * h
 
     @ti.func
     def dem_stage(self, n_sub: int, h: float):
@@ -366,10 +400,10 @@ class ParticleSystem:
                     self.dem.clear_cells()
                     self.dem.bin_mobile()
                     self.dem.rebuild[None] = 0
-                for k in range(self.mobile_count[None]):
-                    self.dem.contact_forces(self.mobile_ids[k], h)
-            for k in range(self.mobile_count[None]):
-                i = self.mobile_ids[k]
+                for k in range(self.props.mobile_count[None]):
+                    self.dem.contact_forces(self.props.mobile_ids[k], h)
+            for k in range(self.props.mobile_count[None]):
+                i = self.props.mobile_ids[k]
                 self.integrate(i, h)
                 self.dem.note_moved(i)
 
@@ -380,10 +414,10 @@ class ParticleSystem:
         if ti.static(self.contacts_possible):
             self.dem.clear_cells()
             self.dem.bin_mobile()
-            for k in range(self.mobile_count[None]):
-                self.dem.contact_forces(self.mobile_ids[k], h)
-        for k in range(self.mobile_count[None]):
-            self.integrate(self.mobile_ids[k], h)
+            for k in range(self.props.mobile_count[None]):
+                self.dem.contact_forces(self.props.mobile_ids[k], h)
+        for k in range(self.props.mobile_count[None]):
+            self.integrate(self.props.mobile_ids[k], h)
 
     @ti.kernel
     def _advance(self, n_sub: int, h: float):
@@ -406,7 +440,7 @@ class ParticleSystem:
         schedule: one launch per sub-step. ran_in_kernel: the caller's kernel has already run
         :meth:`dem_stage` for this step (dt = 1); only count the step.
         """
-        self.steps_done += 1
+        self.state.steps_done += 1
         if self.n_mobile == 0 or ran_in_kernel:
             return
         n_sub = self.substeps_for(dt)
@@ -424,32 +458,32 @@ class ParticleSystem:
         """Static properties of discs first, first + 1, ... and their mobile ids (appended)."""
         for k in range(props.shape[0]):
             i = first + k
-            self.radius[i] = props[k, 0]
-            self.mass[i] = props[k, 1]
-            self.inertia[i] = props[k, 2]
-            self.inv_mass[i] = props[k, 3]
-            self.inv_inertia[i] = props[k, 4]
-            self.f_body[i] = tm.vec2(props[k, 5], props[k, 6])
-            self.fixed[i] = fixed[k]
+            self.props.radius[i] = props[k, 0]
+            self.props.mass[i] = props[k, 1]
+            self.props.inertia[i] = props[k, 2]
+            self.props.inv_mass[i] = props[k, 3]
+            self.props.inv_inertia[i] = props[k, 4]
+            self.props.f_body[i] = tm.vec2(props[k, 5], props[k, 6])
+            self.props.fixed[i] = fixed[k]
         for k in range(mobile.shape[0]):
-            self.mobile_ids[self.mobile_count[None] + k] = mobile[k]
+            self.props.mobile_ids[self.props.mobile_count[None] + k] = mobile[k]
 
     @ti.kernel
     def _load_state(self, state: ti.types.ndarray()):
         for i in range(state.shape[0]):
-            self.pos[i] = tm.vec2(state[i, 0], state[i, 1])
-            self.vel[i] = tm.vec2(state[i, 2], state[i, 3])
-            self.omega[i] = state[i, 4]
-            self.angle[i] = state[i, 5]
+            self.state.pos[i] = tm.vec2(state[i, 0], state[i, 1])
+            self.state.vel[i] = tm.vec2(state[i, 2], state[i, 3])
+            self.state.omega[i] = state[i, 4]
+            self.state.angle[i] = state[i, 5]
 
     @ti.kernel
     def _export(self, out: ti.types.ndarray()):
         for i in range(out.shape[0]):
-            p, v = self.pos[i], self.vel[i]
-            f = self.f_hydro[i] + self.f_contact[i]
-            out[i, 0], out[i, 1], out[i, 2] = p[0], p[1], self.angle[i]
-            out[i, 3], out[i, 4], out[i, 5] = v[0], v[1], self.omega[i]
-            out[i, 6], out[i, 7], out[i, 8] = f[0], f[1], self.t_hydro[i] + self.t_contact[i]
+            p, v = self.state.pos[i], self.state.vel[i]
+            f = self.state.f_hydro[i] + self.state.f_contact[i]
+            out[i, 0], out[i, 1], out[i, 2] = p[0], p[1], self.state.angle[i]
+            out[i, 3], out[i, 4], out[i, 5] = v[0], v[1], self.state.omega[i]
+            out[i, 6], out[i, 7], out[i, 8] = f[0], f[1], self.state.t_hydro[i] + self.state.t_contact[i]
 
     def set_state(self, **arrays) -> None:
         """Overwrite some of x, y, vx, vy, omega, angle (NumPy arrays of n values) between steps.
@@ -467,7 +501,7 @@ class ParticleSystem:
             a = arrays.get(name)
             a = current[name] if a is None else np.broadcast_to(np.asarray(a, dtype=np.float64), (self.n,)).copy()
             if name in ("vx", "vy", "omega"):
-                a = np.where(self.fixed_np, 0.0, a)
+                a = np.where(self.props.fixed_np, 0.0, a)
             cols.append(a)
         cols[0], cols[1] = self.domain.wrap_np(cols[0], cols[1])
         self._load_state(np.ascontiguousarray(np.stack(cols, axis=1), dtype=runtime.numpy_float()))
@@ -483,42 +517,36 @@ class ParticleSystem:
         out = out.astype(np.float64)
         keys = ("x", "y", "angle", "vx", "vy", "omega", "fx", "fy", "torque")
         snap = {k: out[:, c].copy() for c, k in enumerate(keys)}
-        snap["diameter"] = self.diameter_np.copy()
-        snap["fixed"] = self.fixed_np.copy()
+        snap["diameter"] = self.props.diameter_np.copy()
+        snap["fixed"] = self.props.fixed_np.copy()
         return snap
 
     def add_copy(self, x: float, y: float) -> int:
         """Add a mobile disc at rest at (x, y), a copy (size, density) of the first mobile disc,
-        :meth:`spare_template`: the contact law, built with that copy among its pairs, and the
+        :meth:`DiscProperties.spare_template`: the contact law, built with that copy among its pairs, and the
         coupling's boxes stay valid. Uses a spare slot; returns its index. The caller checks that
         (x, y) is free."""
         if self.n >= self.capacity:
             raise ConfigError(f"no spare particle slot left ({self.capacity} discs); build with more spare slots")
-        like = self.spare_template()
+        like = self.props.spare_template()
         if like is None:
             raise ConfigError("there is no mobile disc to copy")
         i = self.n
         props = np.zeros((1, 7))
-        props[0, :5] = [float(self.radius[like]), float(self.mass[like]), float(self.inertia[like]),
-                        float(self.inv_mass[like]), float(self.inv_inertia[like])]
-        props[0, 5:] = self.f_body[like].to_numpy()
+        props[0, :5] = [float(self.props.radius[like]), float(self.props.mass[like]), float(self.props.inertia[like]),
+                        float(self.props.inv_mass[like]), float(self.props.inv_inertia[like])]
+        props[0, 5:] = self.props.f_body[like].to_numpy()
         self._load_static(props.astype(runtime.numpy_float()), np.zeros(1, np.int32), np.array([i], np.int32), i)
-        self.n, self.n_mobile = self.n + 1, self.n_mobile + 1
-        self.mobile_count[None] = self.n_mobile
-        self.pos_np = np.vstack([self.pos_np, [[x, y]]])
-        self.diameter_np = np.append(self.diameter_np, self.diameter_np[like])
-        self.mass_np = np.append(self.mass_np, self.mass_np[like])
-        self.fixed_np = np.append(self.fixed_np, False)
+        self.props.n, self.props.n_mobile = self.n + 1, self.n_mobile + 1
+        self.props.mobile_count[None] = self.n_mobile
+        self.props.diameter_np = np.append(self.props.diameter_np, self.props.diameter_np[like])
+        self.props.mass_np = np.append(self.props.mass_np, self.props.mass_np[like])
+        self.props.fixed_np = np.append(self.props.fixed_np, False)
         snap = self.snapshot()
         snap["x"][i], snap["y"][i] = x, y
         snap["vx"][i] = snap["vy"][i] = snap["omega"][i] = snap["angle"][i] = 0.0
         self.set_state(**{k: snap[k] for k in ("x", "y", "vx", "vy", "omega", "angle")})
         return i
-
-    def spare_template(self) -> int | None:
-        """The disc that spare slots copy: the first mobile one (None without mobile discs)."""
-        mobile = np.flatnonzero(~self.fixed_np[: self.capacity])
-        return int(mobile[0]) if len(mobile) else None
 
     def check(self) -> None:
         """Raise if a capacity was exceeded since the start (contact slots or grid cells)."""
@@ -538,8 +566,8 @@ class ParticleSystem:
         """Total linear momentum (P_x, P_y) and angular momentum about the origin of the mobile discs
         (sum M x cross v + I Omega), float64; positions as stored (wrapped)."""
         s = self.snapshot()
-        m = np.where(self.fixed_np, 0.0, self.mass_np)
-        inertia = np.where(self.fixed_np, 0.0, self.mass_np * self.diameter_np**2 / 8.0)
+        m = np.where(self.props.fixed_np, 0.0, self.props.mass_np)
+        inertia = np.where(self.props.fixed_np, 0.0, self.props.mass_np * self.props.diameter_np**2 / 8.0)
         p = np.array([np.sum(m * s["vx"]), np.sum(m * s["vy"])])
         ang = float(np.sum(m * (s["x"] * s["vy"] - s["y"] * s["vx"]) + inertia * s["omega"]))
         return p, ang

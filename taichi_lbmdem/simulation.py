@@ -50,7 +50,7 @@ class Simulation:
             self._build_particles(scene)
         self.state = self.model.make_state(scene.initial_density, scene.initial_velocity)
         if self.coupling is not None:  # the discs' nodes from the start, so step 0's read-outs see them
-            self.coupling.reconstruct_stage()
+            self.coupling.reconstruct_stage(self.state)
         self._cache: dict = {}
 
     def _build_particles(self, scene: Scene) -> None:
@@ -77,11 +77,11 @@ class Simulation:
                                                 offset=COVER_OFFSET[kind])
         measured = np.flatnonzero(~spec.fixed | spec.fixed_forces)
         mobile_radii = self._mobile_radii(spec, mobile)
-        capacity = (int(sum(np.pi * (r + 1.5) ** 2 for r in mobile_radii)) + 16 if kind is CouplingKind.PSM
-                    else surface_capacity(mobile_radii + 1.0))
+        covered = covered_capacity(mobile_radii) if len(mobile) else 0
+        capacity = covered if kind is CouplingKind.PSM else surface_capacity(mobile_radii + 1.0)
         self.model = FluidModel(scene.fluid, solids=self.particles if len(mobile) else None, discs=self.particles,
                                 coupling=kind, record_moments=len(measured) > 0 and kind.wall_layers,
-                                surface_capacity=capacity, **static)
+                                surface_capacity=capacity, interior_capacity=covered, **static)
         if len(measured):
             self.coupling = Coupling(self.model, self.particles, mobile, measured, spec.stress or SurfaceStressConfig(),
                                      kind=kind)
@@ -106,13 +106,13 @@ class Simulation:
         ps = self.particles
         if ps is None or self.coupling is None or ps.n_mobile == 0:
             raise ConfigError("this scene has no mobile discs to copy; add discs in the scene file")
-        radius = 0.5 * float(ps.diameter_np[ps.spare_template()])
+        radius = 0.5 * float(ps.props.diameter_np[ps.props.spare_template()])
         for axis, (value, length, periodic) in enumerate(((x, self.nx, ps.periodic_x), (y, self.ny, ps.periodic_y))):
             if not periodic and not radius <= value <= length - 1.0 - radius:
                 raise ConfigError(f"a disc of radius {radius:g} at {'xy'[axis]}={value:.1f} would cross a wall; "
                                   "click further inside")
         node = ps.domain.wrap_np(round(x), round(y))
-        if self.model.node_type.to_numpy()[int(node[0]), int(node[1])] != 0:
+        if self.state.node_type.to_numpy()[int(node[0]), int(node[1])] != NodeType.FLUID:
             raise ConfigError(f"({x:.1f}, {y:.1f}) is inside a solid; click on the fluid")
         snap = ps.snapshot()
         dx, dy = ps.domain.min_image_np(snap["x"] - x, snap["y"] - y)
@@ -191,7 +191,7 @@ class Simulation:
         """Nodes that carry fluid (FLUID and wall nodes); changes as discs move."""
         if "mask" not in self._cache:
             self._require_open()
-            self._cache["mask"] = self.model.fluid_mask()
+            self._cache["mask"] = self.state.fluid_mask()
         return self._cache["mask"]
 
     def mass(self) -> float:
@@ -236,8 +236,8 @@ class Simulation:
             if len(mobile) == 0:
                 self._cache["particle_speed"] = (0.0, -1)
             else:
-                v = self.particles.vel.to_numpy().astype(np.float64)[mobile]
-                w = self.particles.omega.to_numpy().astype(np.float64)[mobile]
+                v = self.particles.state.vel.to_numpy().astype(np.float64)[mobile]
+                w = self.particles.state.omega.to_numpy().astype(np.float64)[mobile]
                 speed = np.hypot(v[:, 0], v[:, 1]) + np.abs(w) * spec.diameter[mobile] / 2
                 if not np.all(np.isfinite(speed)):
                     k = int(np.flatnonzero(~np.isfinite(speed))[0])
@@ -296,6 +296,12 @@ def surface_capacity(radii) -> int:
     """An upper bound on the number of wall nodes of discs of these radii: the annulus of width
     1.5 around each circle holds at most 2 pi (R + 1) * 1.5 + 8 nodes."""
     return int(sum(3.0 * math.pi * (r + 1.0) + 8 for r in radii)) + 16
+
+
+def covered_capacity(radii) -> int:
+    """An upper bound on the number of nodes within R + 1.5 of discs of these radii (their
+    covered nodes, or the PSM cells they overlap)."""
+    return int(sum(math.pi * (r + 1.5) ** 2 for r in radii)) + 16
 
 
 def disc_mask(domain, x, y, radius, ids, offset: float = WALL_LAYER_OFFSET):

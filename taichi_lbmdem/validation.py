@@ -203,7 +203,7 @@ def _run_to_steady(sim, force: float, tau: float, tolerance: float, max_steps: i
             break
         previous = u
     cell = sim.nx
-    reported = float(sim.particles.f_hydro.to_numpy()[0, 0]) / (force * cell * cell)
+    reported = float(sim.particles.state.f_hydro.to_numpy()[0, 0]) / (force * cell * cell)
     return square_array_drag_measured(sim, force, tau), reported, sim.step_count - start
 
 
@@ -264,7 +264,7 @@ def settling_speeds(sim, settle: int = 6000, samples: int = 4, every: int = 500)
     speeds = []
     for _ in range(samples):
         sim.advance(every)
-        speeds.append(-float(sim.particles.vel.to_numpy()[0, 1]))
+        speeds.append(-float(sim.particles.state.vel.to_numpy()[0, 1]))
     return speeds
 
 
@@ -310,7 +310,7 @@ def schafer_turek_coefficients(sim, u_mean: float, diameter: float, tolerance: f
     previous, calm = None, 0
     while sim.step_count < max_steps:
         sim.advance(every)
-        drag, lift = (float(v) * scale for v in sim.particles.f_hydro.to_numpy()[0])
+        drag, lift = (float(v) * scale for v in sim.particles.state.f_hydro.to_numpy()[0])
         calm = calm + 1 if previous is not None and abs(drag / previous - 1.0) < tolerance else 0
         if calm >= 2 and sim.step_count >= flow_through:
             break

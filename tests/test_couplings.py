@@ -146,7 +146,7 @@ def test_fixed_disc_force_balances_the_drive(coupling, drive):
     n, dp = 40, 1e-3
     sim = Simulation(validation.drag_box_scene(n, 12.0, dp, 9000, drive, shift=(0.3, -0.2), coupling=coupling))
     sim.advance(9000)
-    force = sim.particles.f_hydro.to_numpy()[0]
+    force = sim.particles.state.f_hydro.to_numpy()[0]
     assert force[0] / (dp * n) == pytest.approx(1.0, abs=1e-4)
     assert abs(force[1]) < 1e-4 * dp * n
 

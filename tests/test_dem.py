@@ -46,7 +46,7 @@ def test_normal_restitution_and_contact_time(e):
         ps.advance()
     s = ps.snapshot()
     t_end = float(steps)
-    m = ps.mass_np[0]
+    m = ps.props.mass_np[0]
     cases = {
         # name: (v_in, v_out, gap at t_end, gap at t=0, m_eff)
         "wall": (v, s["vy"][0], s["y"][0] - R, y[0] - R, m),
@@ -140,7 +140,7 @@ def test_oblique_collision_conserves_momentum():
                         nx=60, ny=60, walls=(), contact=ContactParams(restitution=0.6, friction=0.5))
     p0, l0 = ps.momentum()
     s0 = ps.snapshot()
-    m = ps.mass_np
+    m = ps.props.mass_np
     p_scale = np.sum(m * np.hypot(s0["vx"], s0["vy"]))
     l_scale = np.sum(m * np.abs(s0["x"] * s0["vy"] - s0["y"] * s0["vx"])) + np.sum(m * 4.0 / 8 * np.abs(s0["omega"]))
     worst_p = worst_l = 0.0

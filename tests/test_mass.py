@@ -133,9 +133,9 @@ def test_settling_disc_keeps_the_fluid_mass():
     scene = Scene("settle", gap + 1, 121, tau, walls={face: Wall() for face in Face})
     scene.add_particles([gap / 2 + 0.3], [95.0], [2 * radius], [2.0], gravity=(0.0, -g))
     sim = Simulation(scene)
-    m0, y0 = sim.mass(), float(sim.particles.pos.to_numpy()[0, 1])
+    m0, y0 = sim.mass(), float(sim.particles.state.pos.to_numpy()[0, 1])
     sim.advance(15500)
-    assert y0 - float(sim.particles.pos.to_numpy()[0, 1]) > 60.0
+    assert y0 - float(sim.particles.state.pos.to_numpy()[0, 1]) > 60.0
     assert abs(sim.mass() / m0 - 1) < (1e-9 if node_fp() == 64 else 1e-5)
 
 

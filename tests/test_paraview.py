@@ -64,7 +64,7 @@ def test_vtk_files_hold_the_simulation_state(tmp_path):
         np.testing.assert_allclose(velocity[..., :2], sim.velocity(), rtol=0, atol=TOL)
         assert not velocity[..., 2].any()
         types = as_grid(point_array(fluid, "node_type"))
-        np.testing.assert_array_equal(types, sim.model.node_type.to_numpy())
+        np.testing.assert_array_equal(types, sim.state.node_type.to_numpy())
         assert (types == NodeType.SOLID).any() and (types == NodeType.BOUNDARY).any()
 
         discs = read(tmp_path / "vtk" / "discs_00000007.vtp", vtk.vtkXMLPolyDataReader)

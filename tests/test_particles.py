@@ -34,7 +34,7 @@ def fixed_disc_drag(n: int, radius: float, dp: float, steps: int, points: int = 
                         stress=SurfaceStressConfig(points=points, offset=offset))
     sim = Simulation(scene)
     sim.advance(steps)
-    return float(sim.particles.f_hydro.to_numpy()[0, 0])
+    return float(sim.particles.state.f_hydro.to_numpy()[0, 0])
 
 
 @pytest.mark.parametrize("drive", ["pressure", pytest.param("force", marks=pytest.mark.slow)])
@@ -91,10 +91,10 @@ def test_free_disc_in_shear_rotates_at_half_the_shear_rate(kind):
     sim = Simulation(scene)
     sim.advance(3000)
     gamma = 2 * velocity / height
-    omega = float(sim.particles.omega.to_numpy()[0])
+    omega = float(sim.particles.state.omega.to_numpy()[0])
     print(f"{kind}: Omega / (-gamma/2) = {omega / (-gamma / 2):.4f}")
     assert omega / (-gamma / 2) == pytest.approx(1.0, abs=0.03)
-    np.testing.assert_allclose(sim.particles.pos.to_numpy()[0], [nx / 2, height / 2], atol=1e-6)
+    np.testing.assert_allclose(sim.particles.state.pos.to_numpy()[0], [nx / 2, height / 2], atol=1e-6)
 
 
 @pytest.mark.parametrize("kind", SLOW_VARIANTS)
@@ -111,7 +111,7 @@ def test_settling_disc_terminal_velocity_faxen(kind):
     print(f"{kind}: U / U_Faxen = {np.mean(speeds) / faxen:.4f}")
     assert max(speeds) - min(speeds) < 0.01 * faxen  # terminal: steady to 1 %
     assert np.mean(speeds) / faxen == pytest.approx(1.0, abs=0.05)
-    assert float(sim.particles.pos.to_numpy()[0, 0]) == pytest.approx(gap / 2, abs=1e-6)  # stays centred
+    assert float(sim.particles.state.pos.to_numpy()[0, 0]) == pytest.approx(gap / 2, abs=1e-6)  # stays centred
 
 
 def test_mass_of_disc_crossing_periodic_channel():
@@ -132,15 +132,15 @@ def test_mass_of_disc_crossing_periodic_channel():
     scene.add_particles([20.0], [height / 2 + 2.0], [10.0], [1.0])
     sim = Simulation(scene)
     mass0 = sim.mass()
-    x0 = float(sim.particles.pos.to_numpy()[0, 0])
+    x0 = float(sim.particles.state.pos.to_numpy()[0, 0])
     travelled = 0.0
     for _ in range(8):
         sim.advance(1000)
-        x = float(sim.particles.pos.to_numpy()[0, 0])
+        x = float(sim.particles.state.pos.to_numpy()[0, 0])
         travelled += (x - x0) % nx
         x0 = x
     assert travelled > 15 * 10  # it really crossed the channel more than once
-    fp64_nodes = sim.particles.pos.dtype == ti.f64
+    fp64_nodes = sim.particles.state.pos.dtype == ti.f64
     assert abs(sim.mass() / mass0 - 1) < (1e-12 if fp64_nodes else 1e-5)
 
 
@@ -204,10 +204,11 @@ def test_moments_recorded_only_near_discs_give_the_same_forces():
         forces, path = [], []
         for _ in range(1000):
             if mark_all:
-                sim.model.moment_blocks.fill(1)
+                sim.state.moment_blocks.fill(1)
             sim.advance(1)
-            forces.append(np.concatenate([sim.particles.f_hydro.to_numpy()[0], sim.particles.t_hydro.to_numpy()[:1]]))
-            path.append(sim.particles.pos.to_numpy()[0])
+            discs = sim.particles.state
+            forces.append(np.concatenate([discs.f_hydro.to_numpy()[0], discs.t_hydro.to_numpy()[:1]]))
+            path.append(discs.pos.to_numpy()[0])
         return np.array(forces), np.array(path)
 
     marked, path = run(False)
@@ -235,9 +236,9 @@ def test_serial_and_parallel_reconstruction_agree():
     for _ in range(6):
         serial.advance(50)
         parallel.advance(50)
-        np.testing.assert_array_equal(serial.model.node_type.to_numpy(), parallel.model.node_type.to_numpy())
-        np.testing.assert_array_equal(serial.model.owner.to_numpy(), parallel.model.owner.to_numpy())
-    moved = np.hypot(*(serial.particles.pos.to_numpy() - [[14.0, 40.0], [25.0, 38.0], [36.0, 40.0]]).T)
+        np.testing.assert_array_equal(serial.state.node_type.to_numpy(), parallel.state.node_type.to_numpy())
+        np.testing.assert_array_equal(serial.state.owner.to_numpy(), parallel.state.owner.to_numpy())
+    moved = np.hypot(*(serial.particles.state.pos.to_numpy() - [[14.0, 40.0], [25.0, 38.0], [36.0, 40.0]]).T)
     assert moved.min() > 0.5  # every disc moved across nodes
 
 

@@ -153,13 +153,13 @@ def test_single_grain_periodic_cell(solid_fraction, n):
     u = sim.velocity()[..., 0].mean()
     drag = g * n * n / (validation.viscosity(tau) * u)
     reference = validation.square_array_drag(solid_fraction)
-    balance = float(sim.particles.f_hydro.to_numpy()[0, 0]) / (g * n * n)
+    balance = float(sim.particles.state.f_hydro.to_numpy()[0, 0]) / (g * n * n)
     print(f"c={solid_fraction} n={n} D={d:.2f}: F/(mu U) = {drag:.5g}, Sangani-Acrivos {reference:.5g}, "
           f"error {drag / reference - 1:+.4f}; reported {balance:.5f} of the balance; "
           f"unsteadiness {abs(u - u0) / u:.2e}")
     assert abs(u - u0) < 1e-3 * u, "not steady"
     assert drag == pytest.approx(reference, rel=0.2), f"F/(mu U) = {drag:.4g} vs {reference:.4g}"
-    reported = float(sim.particles.f_hydro.to_numpy()[0, 0])
+    reported = float(sim.particles.state.f_hydro.to_numpy()[0, 0])
     if d / 2 + offset + 1.5 < n / 2:  # the stress circle and its stencil fit in the cell
         assert reported == pytest.approx(g * n * n, rel=0.01 if offset == 2.0 else 0.04)
 

@@ -62,6 +62,6 @@ def test_sediment_regression_moments():
     scene, _ = build_scene(str(ROOT / "scenes" / "sediment.py"), [])
     sim = Simulation(scene)
     sim.advance(2000)
-    pos = sim.particles.pos.to_numpy()
+    pos = sim.particles.state.pos.to_numpy()
     moments = [pos[:, 0].mean(), pos[:, 1].mean(), pos[:, 0].std(), pos[:, 1].std()]
     np.testing.assert_allclose(moments, [39.824108526, 51.687172171, 19.699166472, 15.984775982], atol=1e-3)

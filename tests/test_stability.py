@@ -191,7 +191,7 @@ def settling(ratio: float, steps: int) -> float:
     scene.add_particles([20.0], [55.0], [10.0], [ratio], gravity=(0.0, -1e-5))
     sim = Simulation(scene)
     sim.advance(steps)
-    return float(sim.particles.vel.to_numpy()[0, 1])
+    return float(sim.particles.state.vel.to_numpy()[0, 1])
 
 
 def test_heavy_disc_at_ratio_10_settles_as_stokes_predicts():
@@ -272,9 +272,9 @@ def test_disc_driven_onto_a_wall_stays_bounded_and_rebounds():
     at_one, peak, rebounded = None, 0.0, False
     for _ in range(1500):
         sim.advance(1)
-        y = float(sim.particles.pos.to_numpy()[0, 1])
-        vy = float(sim.particles.vel.to_numpy()[0, 1])
-        fy = float(sim.particles.f_hydro.to_numpy()[0, 1])
+        y = float(sim.particles.state.pos.to_numpy()[0, 1])
+        vy = float(sim.particles.state.vel.to_numpy()[0, 1])
+        fy = float(sim.particles.state.f_hydro.to_numpy()[0, 1])
         assert math.isfinite(fy) and math.isfinite(y)
         gap = y - radius
         if at_one is None and gap < 1.0:
@@ -306,7 +306,7 @@ def test_small_fixed_disc_drag_error_is_bounded():
                         stress=SurfaceStressConfig(points=400))
     sim = Simulation(scene)
     sim.advance(5000)
-    force = float(sim.particles.f_hydro.to_numpy()[0, 0])
+    force = float(sim.particles.state.f_hydro.to_numpy()[0, 0])
     balance = force / (dp * n) - 1
     c = math.pi * (d / 2) ** 2 / n**2
     reference = 4 * math.pi / (-0.5 * math.log(c) - 0.738 + c - 0.887 * c**2 + 2.038 * c**3)
@@ -338,7 +338,8 @@ def test_settling_disc_at_particle_reynolds_50_reaches_terminal_speed_with_mrt()
     for _ in range(34):
         sim.advance(1000)
         check_state(sim, 0.5)
-        track.append((float(sim.particles.pos.to_numpy()[0, 1]), -float(sim.particles.vel.to_numpy()[0, 1])))
+        discs = sim.particles.state
+        track.append((float(discs.pos.to_numpy()[0, 1]), -float(discs.vel.to_numpy()[0, 1])))
     y, v = track[-1]
     higher = [vv for yy, vv in track if yy >= y + d][-1]
     assert abs(v - higher) < 0.01 * v, track
