@@ -527,6 +527,14 @@ class DEM:
             self.fixed_items[k] = items[k]
         self.rebuild[None] = 1
 
+    def clear(self) -> None:
+        """Back to a new DEM's scratch: empty bins and pair list, no overflow, re-bin at the next
+        sub-step (the fixed grains' cell lists are static and kept)."""
+        for field in (self.cell_count, self.cell_items, self.new_partner, self.new_history, self.pos_binned,
+                      self.overflow, self.pair_list, self.pair_count):
+            field.fill(0)
+        self.rebuild[None] = 1
+
     # ------------------------------------------------------------------ set-up (NumPy)
     def _fixed_lists(self, pos: np.ndarray, radius: np.ndarray, fixed: np.ndarray, widen: float):
         """CSR lists of the fixed grains that a mobile disc binned in each cell can touch."""

@@ -26,6 +26,7 @@ from .domain import Domain
 from .equilibrium import density_deviation, equilibrium_deviation, equilibrium_polynomial, momentum, second_moment, vec9
 from .errors import ConfigError
 from .lattice import CX, CY, OPP, WEIGHTS, Q, equilibrium_numpy
+from .snode_trees import clear_fields
 from .solid_links import SURFACE_PROBE, bfl_population, link_fraction, psm_weight, surface_target_velocity
 
 
@@ -463,6 +464,18 @@ class FluidModel:
     def make_state(self, rho: np.ndarray | float = 1.0, velocity: np.ndarray | None = None) -> FluidState:
         """A state at equilibrium with the given density (nx, ny) and velocity (nx, ny, 2)."""
         state = FluidState(self.layout)
+        self.initialise(state, rho, velocity)
+        return state
+
+    def initialise(self, state: FluidState, rho: np.ndarray | float = 1.0, velocity: np.ndarray | None = None,
+                   used: bool = False) -> None:
+        """Put a state of this model at equilibrium with the given density and velocity, the
+        static geometry's node types and books; ``used``: a state that has run, whose every
+        field is zeroed first, as a new one's are."""
+        if used:
+            clear_fields(state)
+        state.parity = 0
+        state.steps_done = 0
         state.node_type.from_numpy(self.static_types)
         state.owner.from_numpy(self.static_owner)
         state.delta_rho[None] = 3.0 * self.domain.pressure_drop  # p = rho/3
@@ -476,7 +489,6 @@ class FluidModel:
         g[:, self.static_types == NodeType.SOLID] = 0.0
         state.set_buffers(np.stack([g, g]))
         self.compute_moments(state)
-        return state
 
     # ------------------------------------------------------------------ step
     def step(self, state: FluidState) -> None:

@@ -49,6 +49,7 @@ from . import runtime
 from .dem import DEM, ContactParams, all_pairs
 from .domain import Domain
 from .errors import ConfigError
+from .snode_trees import clear_fields
 
 
 def _array(name: str, values, n: int | None, default: float | None = None) -> np.ndarray:
@@ -111,6 +112,48 @@ def check_periods(domain: Domain, diameter: np.ndarray, fixed: np.ndarray, spare
                 f"least {need:g} so that the disc's nodes and contacts do not meet its own or a partner's second "
                 f"periodic image; enlarge n{name} or make that axis walls"
             )
+
+
+def place_discs(domain: Domain, x: np.ndarray, y: np.ndarray, radius: np.ndarray, fixed: np.ndarray,
+                spare: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The centres wrapped into the periodic box; refuses (one line) periods too short for the
+    discs, discs crossing a wall plane, and overlapping discs (fixed grains may overlap)."""
+    n = len(x)
+    check_periods(domain, 2.0 * radius, fixed, spare)
+    x, y = domain.wrap_np(x, y)
+    for axis, (coord, lo, hi) in enumerate(((x, "left", "right"), (y, "bottom", "top"))):
+        if domain.periodic(axis):
+            continue
+        name, length = "xy"[axis], domain.length(axis)
+        tol = 1e-9 * radius
+        for k in range(n):
+            if coord[k] - radius[k] < -tol[k]:
+                raise ConfigError(
+                    f"particle {k}: {name}={coord[k]:g} with radius {radius[k]:g} crosses the {lo} wall at "
+                    f"{name}=0; set {name} >= {radius[k]:g}"
+                )
+            if coord[k] + radius[k] > length - 1.0 + tol[k]:
+                raise ConfigError(
+                    f"particle {k}: {name}={coord[k]:g} with radius {radius[k]:g} crosses the {hi} wall at "
+                    f"{name}={length - 1}; set {name} <= {length - 1.0 - radius[k]:g}"
+                )
+    pi_, pj_, overlap = all_pairs(x, y, radius, fixed, domain)
+    bad = overlap > 1e-9 * np.minimum(radius[pi_], radius[pj_])
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        a, b = int(pi_[k]), int(pj_[k])
+        raise ConfigError(
+            f"initial discs overlap: particles {a} and {b} overlap by {overlap[k]:.4g} "
+            f"({int(bad.sum())} overlapping pair(s) in all); move them apart (only fixed grains may overlap)"
+        )
+    return x, y
+
+
+def check_fixed_at_rest(fixed: np.ndarray, vx: np.ndarray, vy: np.ndarray, omega: np.ndarray) -> None:
+    moving_fixed = fixed & ((vx != 0.0) | (vy != 0.0) | (omega != 0.0))
+    if moving_fixed.any():
+        k = int(np.flatnonzero(moving_fixed)[0])
+        raise ConfigError(f"particle {k} is fixed but has a velocity; set vx, vy, omega to 0 for fixed grains")
 
 
 @ti.data_oriented
@@ -244,10 +287,7 @@ class ParticleSystem:
             if not np.all(a > 0.0):
                 k = int(np.flatnonzero(~(a > 0.0))[0])
                 raise ConfigError(f"particle {name}[{k}] = {a[k]} must be > 0 (lattice units)")
-        moving_fixed = fixed & ((vx != 0.0) | (vy != 0.0) | (omega != 0.0))
-        if moving_fixed.any():
-            k = int(np.flatnonzero(moving_fixed)[0])
-            raise ConfigError(f"particle {k} is fixed but has a velocity; set vx, vy, omega to 0 for fixed grains")
+        check_fixed_at_rest(fixed, vx, vy, omega)
         if not float(fluid_density) >= 0.0:
             raise ConfigError(f"fluid_density={fluid_density} must be >= 0")
         gravity = tuple(float(g) for g in gravity)
@@ -269,34 +309,7 @@ class ParticleSystem:
         self.gravity = gravity
         radius = 0.5 * diameter
 
-        # positions: wrap periodic axes, keep discs inside wall planes
-        check_periods(domain, diameter, fixed, max(int(spare), 0))
-        x, y = domain.wrap_np(x, y)
-        for axis, (coord, lo, hi) in enumerate(((x, "left", "right"), (y, "bottom", "top"))):
-            if domain.periodic(axis):
-                continue
-            name, length = "xy"[axis], domain.length(axis)
-            tol = 1e-9 * radius
-            for k in range(n):
-                if coord[k] - radius[k] < -tol[k]:
-                    raise ConfigError(
-                        f"particle {k}: {name}={coord[k]:g} with radius {radius[k]:g} crosses the {lo} wall at "
-                        f"{name}=0; set {name} >= {radius[k]:g}"
-                    )
-                if coord[k] + radius[k] > length - 1.0 + tol[k]:
-                    raise ConfigError(
-                        f"particle {k}: {name}={coord[k]:g} with radius {radius[k]:g} crosses the {hi} wall at "
-                        f"{name}={length - 1}; set {name} <= {length - 1.0 - radius[k]:g}"
-                    )
-        pi_, pj_, overlap = all_pairs(x, y, radius, fixed, domain)
-        bad = overlap > 1e-9 * np.minimum(radius[pi_], radius[pj_])
-        if bad.any():
-            k = int(np.flatnonzero(bad)[0])
-            a, b = int(pi_[k]), int(pj_[k])
-            raise ConfigError(
-                f"initial discs overlap: particles {a} and {b} overlap by {overlap[k]:.4g} "
-                f"({int(bad.sum())} overlapping pair(s) in all); move them apart (only fixed grains may overlap)"
-            )
+        x, y = place_discs(domain, x, y, radius, fixed, max(int(spare), 0))
 
         area = np.pi * diameter**2 / 4.0
         mass = density * area
@@ -547,6 +560,24 @@ class ParticleSystem:
         snap["vx"][i] = snap["vy"][i] = snap["omega"][i] = snap["angle"][i] = 0.0
         self.set_state(**{k: snap[k] for k in ("x", "y", "vx", "vy", "omega", "angle")})
         return i
+
+    def restart(self, x, y, vx=None, vy=None, omega=None) -> None:
+        """Start again from new initial centres and velocities of the same discs (sizes, densities
+        and fixed grains as built; the fixed grains' entries of x, y must be where they were): the
+        state back to what a new system has, the contact history and the DEM's bins emptied.
+        Refused like a new system's discs (walls, overlaps, moving fixed grains)."""
+        n = self.n
+        if n != self.capacity:
+            raise ConfigError("a particle system with added discs cannot restart; build a new one")
+        x, y = _array("x", x, n), _array("y", y, n)
+        vx, vy, omega = _array("vx", vx, n, 0.0), _array("vy", vy, n, 0.0), _array("omega", omega, n, 0.0)
+        fixed = self.props.fixed_np
+        check_fixed_at_rest(fixed, vx, vy, omega)
+        x, y = place_discs(self.domain, x, y, 0.5 * self.props.diameter_np, fixed)
+        clear_fields(self.state)
+        self.state.steps_done = 0
+        self.dem.clear()
+        self.set_state(x=x, y=y, vx=vx, vy=vy, omega=omega, angle=np.zeros(n))
 
     def check(self) -> None:
         """Raise if a capacity was exceeded since the start (contact slots or grid cells)."""

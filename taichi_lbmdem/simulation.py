@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+import enum
+import hashlib
 import logging
 import math
 
 import numpy as np
 
-from . import snode_trees
+from . import runtime, snode_trees
 from .boundary import CouplingKind, NodeType
 from .coupling import COVER_OFFSET, WALL_LAYER_OFFSET
 from .errors import ConfigError
@@ -18,6 +21,74 @@ from .solid_links import cell_overlap_np
 
 log = logging.getLogger(__name__)
 
+#: How many closed Simulations keep their objects (fields and compiled kernels) for the next
+#: Simulation of the same static configuration (README, "Simulations in a loop").
+POOL_SIZE = 2
+#: The kept objects, oldest first: (static key, model, state, particles, coupling, step, trees).
+_pool: list[tuple] = []
+
+
+def static_key(scene: Scene) -> str:
+    """A digest of everything a Simulation's static objects are built from: the fluid set-up and
+    the discs, but not the mobile discs' initial centres and velocities (they are state), nor the
+    initial fluid density and velocity; with the precision and the arch."""
+    digest = hashlib.sha256(f"{runtime.precision()} {runtime.arch_name()}".encode())
+    spec = scene.particles
+    if spec is not None:
+        spec = dataclasses.replace(spec, x=spec.x[spec.fixed], y=spec.y[spec.fixed], vx=None, vy=None, omega=None)
+    _feed(digest, (scene.fluid, spec))
+    return digest.hexdigest()
+
+
+def _feed(digest, value) -> None:
+    if isinstance(value, np.ndarray):
+        digest.update(f"array {value.dtype.str} {value.shape}".encode())
+        digest.update(np.ascontiguousarray(value).tobytes())
+    elif dataclasses.is_dataclass(value) and not isinstance(value, type):
+        digest.update(type(value).__qualname__.encode())
+        for field in dataclasses.fields(value):
+            digest.update(field.name.encode())
+            _feed(digest, getattr(value, field.name))
+    elif isinstance(value, dict):
+        digest.update(b"dict")
+        for key in sorted(value, key=repr):
+            _feed(digest, key)
+            _feed(digest, value[key])
+    elif isinstance(value, (list, tuple)):
+        digest.update(f"sequence {len(value)}".encode())
+        for item in value:
+            _feed(digest, item)
+    elif isinstance(value, enum.Enum):
+        digest.update(f"{type(value).__qualname__}.{value.name}".encode())
+    else:  # numbers, strings, None; any other object by its repr (an address in it never matches)
+        digest.update(f"{type(value).__qualname__} {value!r}".encode())
+
+
+def _take_pooled(key: str | None):
+    """The kept objects of the last closed Simulation with this static key (removed from the
+    pool), or None. Entries of an earlier Taichi program (before a ti.reset) are dropped."""
+    from taichi.lang import impl
+
+    program = impl.get_runtime().prog
+    _pool[:] = [entry for entry in _pool if all(tree.prog is program and not tree.destroyed for tree in entry[-1])]
+    for k in reversed(range(len(_pool))):  # the newest first
+        if _pool[k][0] == key:
+            return _pool.pop(k)
+    return None
+
+
+def _keep(sim, evict, _pool=_pool, _size=POOL_SIZE) -> None:  # bound now: __del__ may run at exit
+    _pool.append((sim._key, sim.model, sim.state, sim.particles, sim.coupling, sim._step, sim._trees))
+    sim._trees = []
+    while len(_pool) > _size:
+        evict(_pool.pop(0)[-1])
+
+
+def release_pool() -> None:
+    """Free the fields of the closed Simulations kept for reuse."""
+    while _pool:
+        snode_trees.destroy(_pool.pop()[-1])
+
 
 class Simulation:
     """Owns the fluid model (static) and state (dynamic) built from a :class:`Scene`.
@@ -25,17 +96,32 @@ class Simulation:
     Read-outs (NumPy, float64) are computed on demand and cached until the next step.
     spare_discs: room for that many more mobile discs, added between steps by :meth:`add_disc`
     (the interactive mode's mouse clicks); fields and loops are sized for them from the start.
+
+    Reuse: a closed (or collected) Simulation keeps its objects in a small pool
+    (:data:`POOL_SIZE`); a new Simulation whose scene has the same static configuration
+    (:func:`static_key`: everything but the mobile discs' and the fluid's initial state) takes
+    them over and starts them from its own initial state, as a new build would, bit for bit, but
+    without allocating fields or compiling kernels (Taichi compiles every kernel again for new
+    fields: seconds per Simulation, and memory it keeps until the process ends).
     """
 
     def __init__(self, scene: Scene, spare_discs: int = 0):
         self._trees: list = []  # the SNode trees of this simulation's fields, freed by close()
+        self._key = None  # its static key once built (None: never reused)
         scene.validate()
+        key = static_key(scene) if int(spare_discs) == 0 else None
+        kept = _take_pooled(key)
         try:
-            with snode_trees.recording(self._trees):
-                self._build(scene, spare_discs)
+            if kept is None:
+                with snode_trees.recording(self._trees):
+                    self._build(scene, spare_discs)
+            else:
+                self._trees = kept[-1]
+                self._restart(scene, kept)
         except BaseException:
             self.close()
             raise
+        self._key = key
 
     def _build(self, scene: Scene, spare_discs: int) -> None:
         self.scene = scene
@@ -52,6 +138,23 @@ class Simulation:
         if self.coupling is not None:  # the discs' nodes from the start, so step 0's read-outs see them
             self.coupling.reconstruct_stage(self.state)
         self._cache: dict = {}
+
+    def _restart(self, scene: Scene, kept: tuple) -> None:
+        """Take over a closed Simulation's objects (same static key) and start them from this
+        scene's initial state: discs placed and checked as a new build does, every state field
+        back to a new one's, the discs' nodes reconstructed."""
+        _, self.model, self.state, self.particles, self.coupling, self._step, _ = kept
+        self.scene = scene
+        self.spare_discs = 0
+        self.nx, self.ny = scene.fluid.nx, scene.fluid.ny
+        if self.particles is not None:
+            spec = scene.particles
+            self.particles.restart(spec.x, spec.y, spec.vx, spec.vy, spec.omega)
+            check_disc_resolution(spec, np.flatnonzero(~spec.fixed))
+        self.model.initialise(self.state, scene.initial_density, scene.initial_velocity, used=True)
+        if self.coupling is not None:
+            self.coupling.reconstruct_stage(self.state)
+        self._cache = {}
 
     def _build_particles(self, scene: Scene) -> None:
         from .coupling import Coupling, SurfaceStressConfig
@@ -132,9 +235,12 @@ class Simulation:
 
     # -- lifetime --------------------------------------------------------------------
     def close(self) -> None:
-        """Free the Taichi memory of this simulation's fields (idempotent). Taichi keeps fields
-        until ti.reset() otherwise, and a process has room for 512 SNode trees: a loop that
-        builds simulations must close them (or use ``with Simulation(scene) as sim:``)."""
+        """End this simulation (idempotent): its objects go to the reuse pool, and the pool's
+        oldest beyond :data:`POOL_SIZE` are freed (:func:`release_pool` frees them all). Taichi
+        keeps fields until ti.reset() otherwise, and a process has room for 512 SNode trees: a
+        loop that builds simulations must close them (or use ``with Simulation(scene) as sim:``)."""
+        if not self.closed and self._key is not None and self._trees:
+            _keep(self, snode_trees.destroy)
         snode_trees.destroy(self._trees)
         self._closed = True
         self._cache = {}
@@ -149,8 +255,11 @@ class Simulation:
     def __exit__(self, *exc) -> None:
         self.close()
 
-    def __del__(self, _destroy_later=snode_trees.destroy_later):  # bound now: at exit the module may be gone
-        _destroy_later(self._trees)  # freed when the next Simulation is built
+    # the helpers are bound now: at interpreter exit the module's globals may be gone
+    def __del__(self, _destroy_later=snode_trees.destroy_later, _keep=_keep):
+        if not self.closed and getattr(self, "_key", None) is not None and self._trees:
+            _keep(self, _destroy_later)  # evicted ones are freed when the next Simulation is built
+        _destroy_later(self._trees)
 
     def _require_open(self) -> None:
         if self.closed:  # its fields' memory is freed: reading them would crash the process

@@ -72,6 +72,15 @@ def destroy_later(trees: list, _pending: list = _collected) -> None:
     trees.clear()
 
 
+def clear_fields(obj) -> None:
+    """Zero every Taichi field that is an attribute of obj (as a new field starts)."""
+    from taichi.lang.field import Field
+
+    for value in vars(obj).values():
+        if isinstance(value, Field):
+            value.fill(0)
+
+
 def tree_count() -> int:
     """Tree slots in use or freed for reuse by this Taichi program (its high-water mark)."""
     from taichi.lang import impl

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from taichi_lbmdem import snode_trees
+from taichi_lbmdem import simulation, snode_trees
 from taichi_lbmdem.runtime import worker_env
 from taichi_lbmdem.scene import Face, Scene, Wall
 from taichi_lbmdem.simulation import Simulation
@@ -56,16 +56,22 @@ def test_close_and_collection_free_the_tree_slots():
 
 
 def test_fields_memory_is_returned():
-    """1024^2 fp64 channel: populations and moments take ~200 MB per Simulation. Two more in a
-    row, each closed, must stay below one Simulation's worth (measured: +99 MB after four, +247 MB
-    after ten: the kernels Taichi compiles for every new Simulation stay in its caches); kept
-    open, four grew the process by 1096 MB."""
-    Simulation(channel(1024, 1024)).close()  # the first one sets the allocator's high-water mark
+    """1024^2 channel: populations and moments take ~100-200 MB per Simulation. Closed, the next
+    Simulation of the configuration takes its fields over: three more in a row grow the process
+    by less than 50 MB (before the pool: +99 MB after four closed ones, +247 MB after ten, from
+    the kernels compiled for each; kept open, four grew it by 1096 MB). release_pool() frees
+    them: the tree slots are handed out again."""
+    with Simulation(channel(1024, 1024)) as sim:  # the first one compiles and sets the high-water mark
+        sim.advance(1)
     start = resident_mb()
-    for _ in range(2):
+    for _ in range(3):
         with Simulation(channel(1024, 1024)) as sim:
             sim.advance(1)
-    assert resident_mb() - start < 150
+    assert resident_mb() - start < 50
+    slots = snode_trees.tree_count()
+    simulation.release_pool()
+    Simulation(channel(1024, 1024)).close()
+    assert snode_trees.tree_count() == slots
 
 
 def test_failed_construction_frees_what_it_allocated():
@@ -84,7 +90,7 @@ def test_failed_construction_frees_what_it_allocated():
 
 
 LOOP = textwrap.dedent("""
-    import gc, os, sys
+    import gc, os, sys, time
     from taichi_lbmdem import runtime
     runtime.init("cpu", 32, threads=1)
     from taichi_lbmdem.scene import Face, Scene, Wall
@@ -93,9 +99,14 @@ LOOP = textwrap.dedent("""
     def rss():
         return int(open("/proc/self/statm").read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 1e6
 
-    n, mode = int(sys.argv[1]), sys.argv[2]
+    n, mode, variant = int(sys.argv[1]), sys.argv[2], sys.argv[3]
+    start = time.monotonic()
     for i in range(n):
-        scene = Scene("c", 8, 5, 0.8, walls={Face.BOTTOM: Wall(), Face.TOP: Wall()})
+        # "same": one static configuration, a new initial state each time (a disc settling in a
+        # closed box from another height); "distinct": another viscosity each time
+        tau = 0.8 + (1e-3 * i if variant == "distinct" else 0.0)
+        scene = Scene("c", 24, 24, tau, walls={face: Wall() for face in Face})
+        scene.add_particles(12.0, 10.0 + (i % 7) * 0.5, 6.0, 2.0, gravity=(0.0, -1e-5))
         sim = Simulation(scene)
         sim.advance(2)
         if mode == "close":
@@ -104,18 +115,37 @@ LOOP = textwrap.dedent("""
         gc.collect()
         if i == 9:
             print("rss10", rss(), flush=True)
+            print("seconds10", time.monotonic() - start, flush=True)
     print("rss", rss(), flush=True)
+    print("seconds", time.monotonic() - start, flush=True)
 """)
+
+
+def loop(tmp_path: Path, n: int, mode: str, variant: str) -> dict:
+    script = tmp_path / "loop.py"
+    script.write_text(LOOP)
+    proc = subprocess.run([sys.executable, str(script), str(n), mode, variant], capture_output=True, text=True,
+                          timeout=3000, env=worker_env())
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    words = [line.split() for line in proc.stdout.splitlines()]
+    return {w[0]: float(w[1]) for w in words if len(w) == 2 and w[0] in ("rss10", "seconds10", "rss", "seconds")}
+
+
+@pytest.mark.parametrize("mode", ["close", "gc"])
+def test_a_thousand_simulations_in_one_process(tmp_path, mode):
+    """#13's check: 1,000 disc Simulations of one static configuration, each from another initial
+    state, built, stepped and closed (or dropped for the collector) in one process: no crash, and
+    the resident memory flat within 50 MB from the 10th on. Each takes over the objects of the one
+    before (Simulation, "Reuse"): no field is allocated and no kernel compiled after the first."""
+    result = loop(tmp_path, 1000, mode, "same")
+    assert result["rss"] - result["rss10"] < 50.0, result
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("mode", ["close", "gc"])
 def test_more_simulations_than_taichi_has_tree_slots(tmp_path, mode):
-    """100 fluid Simulations (6 trees each: 600 > 512 slots) built, stepped and dropped in one
-    process: exit 0 (was a segfault at the 86th). Each new Simulation still compiles its kernels
-    (Taichi's kernel keys contain the fields' SNode ids), ~1-4 s each: a few minutes."""
-    script = tmp_path / "loop.py"
-    script.write_text(LOOP)
-    proc = subprocess.run([sys.executable, str(script), "100", mode], capture_output=True, text=True,
-                          timeout=1500, env=worker_env())
-    assert proc.returncode == 0, proc.stderr[-2000:]
+    """100 disc Simulations of as many static configurations (another tau each: no reuse), more
+    trees than Taichi's 512 slots, built, stepped and dropped in one process: exit 0 (was a
+    segfault at the 43rd). Each compiles its own kernels (Taichi's kernel keys contain the fields'
+    SNode ids), seconds each: several minutes."""
+    loop(tmp_path, 100, mode, "distinct")

@@ -8,6 +8,8 @@ Simulations of one scene.
 - A state captured from one Simulation and restored into a fresh one of the same scene
   (checkpoint.capture / restore) makes the two step on bit for bit: nothing a step reads was
   left behind in the objects the split calls static.
+- A closed Simulation's objects, taken over by a new one of the same static configuration
+  (Simulation, "Reuse"), start from the new scene's initial state exactly as a new build does.
 """
 
 from pathlib import Path
@@ -16,9 +18,11 @@ import numpy as np
 import pytest
 from taichi.lang.field import Field
 
-from taichi_lbmdem import checkpoint
+from taichi_lbmdem import checkpoint, simulation
+from taichi_lbmdem.errors import ConfigError
 from taichi_lbmdem.loader import build_scene
-from taichi_lbmdem.simulation import Simulation
+from taichi_lbmdem.scene import Face, Scene, Wall
+from taichi_lbmdem.simulation import Simulation, static_key
 
 ROOT = Path(__file__).resolve().parents[1]
 #: A small porous channel: fines cross the periodic pressure face and touch the fixed grains.
@@ -73,3 +77,52 @@ def test_a_state_copies_between_simulations(porous_scene):
         a, b = first.particles.snapshot(), second.particles.snapshot()
         assert all(np.array_equal(a[key], b[key]) for key in a)
         assert np.array_equal(first.state.node_type.to_numpy(), second.state.node_type.to_numpy())
+
+
+def test_static_key_ignores_the_initial_state_only():
+    """Another seed moves the fines (state): same key. Another viscosity, grain size or number of
+    fines changes the static objects: another key."""
+    key = static_key(build_scene(POROUS[0], POROUS[1] + ["seed=11"])[0])
+    assert static_key(build_scene(POROUS[0], POROUS[1] + ["seed=12"])[0]) == key
+    for change in ("tau=0.9", "grain_diameter=14", "fines=5"):
+        assert static_key(build_scene(POROUS[0], POROUS[1] + ["seed=11", change])[0]) != key, change
+
+
+def test_a_reused_simulation_starts_as_a_new_one(porous_scene):
+    """A Simulation that ran 100 steps (fines moved, nodes covered and uncovered) and was closed
+    is taken over by one of another seed; 200 steps later it equals a new build of that seed bit
+    for bit: populations, node types, discs and their contact history."""
+    other, _ = build_scene(POROUS[0], POROUS[1] + ["seed=7"])
+    used = Simulation(porous_scene)
+    used.advance(100)
+    used.close()
+    with Simulation(other) as reused:
+        assert reused.model is used.model and reused.state is used.state
+        simulation.release_pool()
+        with Simulation(other) as fresh:
+            assert fresh.model is not used.model
+            for sim in (reused, fresh):
+                assert sim.step_count == 0
+                sim.advance(200)
+            assert np.array_equal(reused.state.deviations(), fresh.state.deviations())
+            assert np.array_equal(reused.state.node_type.to_numpy(), fresh.state.node_type.to_numpy())
+            a, b = reused.particles.snapshot(), fresh.particles.snapshot()
+            assert all(np.array_equal(a[key], b[key]) for key in a)
+            for name in ("partner", "history", "n_contacts"):
+                assert np.array_equal(getattr(reused.particles.state, name).to_numpy(),
+                                      getattr(fresh.particles.state, name).to_numpy()), name
+
+
+def test_reuse_checks_the_new_discs_as_a_build_does():
+    """Overlapping discs are refused on reuse as on a new build (one line), and the objects that
+    were to be reused are freed, not handed to the next Simulation."""
+    def box(x2: float) -> Scene:
+        scene = Scene("box", 32, 24, 0.8, walls={face: Wall() for face in Face})
+        scene.add_particles([10.0, x2], [12.0, 12.0], 6.0, 2.0)
+        return scene
+
+    Simulation(box(20.0)).close()
+    assert static_key(box(20.0)) == static_key(box(13.0))
+    with pytest.raises(ConfigError, match="overlap"):
+        Simulation(box(13.0))
+    assert not any(entry[0] == static_key(box(20.0)) for entry in simulation._pool)
