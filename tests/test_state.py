@@ -65,6 +65,7 @@ def test_model_and_disc_properties_do_not_change(porous_scene):
         assert_same_items(props, static_items(sim.particles.props))
 
 
+@pytest.mark.slow  # the default suite checks the same through reuse and --resume
 def test_a_state_copies_between_simulations(porous_scene):
     with Simulation(porous_scene) as first, Simulation(porous_scene) as second:
         first.advance(150)
