@@ -102,7 +102,9 @@ class Simulation:
     (:func:`static_key`: everything but the mobile discs' and the fluid's initial state) takes
     them over and starts them from its own initial state, as a new build would, bit for bit, but
     without allocating fields or compiling kernels (Taichi compiles every kernel again for new
-    fields: seconds per Simulation, and memory it keeps until the process ends).
+    fields: seconds per Simulation, and memory it keeps until the process ends). A Simulation of
+    another configuration frees the pool before it allocates its own fields, so that closed
+    Simulations hold memory only while the same configuration is built again and again.
     """
 
     def __init__(self, scene: Scene, spare_discs: int = 0):
@@ -113,6 +115,7 @@ class Simulation:
         kept = _take_pooled(key)
         try:
             if kept is None:
+                release_pool()  # a new configuration: the kept fields of others go first
                 with snode_trees.recording(self._trees):
                     self._build(scene, spare_discs)
             else:
