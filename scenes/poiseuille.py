@@ -7,13 +7,22 @@ analytic profile is u(y) = G / (2 rho nu) y (H - y), nu = (tau - 1/2)/3.
 
 Summary: ``l2_error`` = ||u - u_exact||_2 / ||u_exact||_2 over all nodes, ``u_max`` and
 ``u_max_exact``. This is also the fluid-only scene used for timing (``mlups`` in summary.json).
+
+Physical units (README, "Physical units"): ``--set dx_m=... --set fluid_viscosity_m2_s=...``
+(or ``time_step_s``) and ``dp_pa`` (instead of ``dp``); summary.json then also has
+``u_max_exact_m_s``, the analytic centre speed G H^2 / (8 rho nu) in m/s.
 """
 
 from dataclasses import dataclass
 
 import numpy as np
 
+from taichi_lbmdem import units
 from taichi_lbmdem.scene import Face, Scene, Wall
+from taichi_lbmdem.units import Quantity, SIParameter
+
+#: SI fields that replace lattice fields (README, "Physical units")
+SI_PARAMETERS = {"dp_pa": SIParameter("dp", Quantity.PRESSURE, "Pa")}
 
 
 @dataclass
@@ -27,9 +36,21 @@ class Params:
     drive: str = "pressure"  # "pressure" (periodic pressure difference) or "force" (body force G)
     steps: int = 20000  # enough for ~5 viscous times H^2/nu at the defaults
     output_every: int = 500
+    # physical system (README, "Physical units"): 0 = not given; without dx_m, lattice units only
+    dx_m: float = 0.0  # node spacing [m]
+    fluid_viscosity_m2_s: float = 0.0  # kinematic viscosity nu [m^2/s]: dt = (tau - 1/2)/3 dx^2 / nu
+    time_step_s: float = 0.0  # or the time step dt [s], instead of the viscosity
+    fluid_density_kg_m3: float = 1000.0  # fluid density [kg/m^3] (water), the lattice density 1
+    dp_pa: float = 0.0  # pressure drop per period [Pa], instead of dp
+
+
+def lattice(p: Params) -> Params:
+    """p with its SI fields converted into the lattice fields they replace (units.lattice_params)."""
+    return units.lattice_params(p, SI_PARAMETERS)
 
 
 def exact_profile(p: Params) -> np.ndarray:
+    p = lattice(p)
     nu = (p.tau - 0.5) / 3.0
     gradient = p.dp / p.nx
     y = np.arange(p.ny, dtype=np.float64)
@@ -41,6 +62,7 @@ def build(p: Params) -> Scene:
         from taichi_lbmdem.errors import ConfigError
 
         raise ConfigError(f"drive={p.drive!r} is unknown; use --set drive=pressure or drive=force")
+    p = lattice(p)
     walls = {Face.BOTTOM: Wall(), Face.TOP: Wall()}
     if p.drive == "pressure":
         scene = Scene("poiseuille", p.nx, p.ny, p.tau, steps=p.steps, collision=p.collision,
@@ -50,6 +72,10 @@ def build(p: Params) -> Scene:
         scene = Scene("poiseuille", p.nx, p.ny, p.tau, steps=p.steps, collision=p.collision,
                       streaming=p.streaming, walls=walls,
                       body_force=(p.dp / p.nx, 0.0), output_every=p.output_every)
+    system = units.physical_system(p)
+    if system is not None:
+        scene.time_step = system.dt
+        scene.units = units.record(system, p.tau, SI_PARAMETERS, {"dp": p.dp})
     exact = exact_profile(p)
 
     def l2_error(sim) -> float:
@@ -58,5 +84,8 @@ def build(p: Params) -> Scene:
 
     scene.add_diagnostic("l2_error", l2_error)
     scene.add_diagnostic("u_max", lambda sim: float(sim.velocity()[:, :, 0].max()))
-    scene.on_finish(lambda sim: {"u_max_exact": float(exact.max())})
+    final = {"u_max_exact": float(exact.max())}
+    if system is not None:
+        final["u_max_exact_m_s"] = system.to_physical(Quantity.VELOCITY, final["u_max_exact"])
+    scene.on_finish(lambda sim: final)
     return scene

@@ -45,6 +45,15 @@ layout by a random vector of length <= a D drawn from ``perturbation_seed`` (the
 into contact (taichi_lbmdem/ensemble.py). ``seed`` makes the scene's only other random choice,
 the fines' positions; the grains are fixed.
 
+Physical units (README, "Physical units", taichi_lbmdem/units.py): ``dx_m`` with
+``fluid_viscosity_m2_s`` (dt = (tau - 1/2)/3 dx^2 / nu) or ``time_step_s``, and
+``fluid_density_kg_m3``, declare the physical system; ``dp1_pa``, ``fine_diameter_um``,
+``grain_diameter_um`` and ``impact_speed_m_s`` then replace dp1, fine_diameter, grain_diameter
+and impact_speed (SI_PARAMETERS; converted at scale 1, then scaled as those are; the grains'
+centres stay where they are in nodes). Giving both fields of a pair is refused. params.json's
+``units`` records dx, dt, rho and every pair's lattice and SI values at the run's scale, and the
+``time`` column is in seconds.
+
 Diagnostics (timeseries.csv, summary.json):
 - ``penetration_max``, ``penetration_mean``: how far the fines have gone past the rock face
   x_face = 92 (the first grains' upstream edge), following them across the periodic boundary
@@ -60,6 +69,9 @@ The same at every scale (D = the fines' diameter at the scale, nu = (tau - 1/2)/
 - ``permeability_D2``: permeability / D^2.
 The flow rates are scale-free already (a sum of u_x ~ 1/s over ~ s rows), up to the rounding of
 the throats' rows; the ``clogged_throats`` count too.
+summary.json's ``groups``: Re_p, Ga (0), St, Ma (scaling.run_groups) at the run's peak mean
+speed in the three entry throats over its rows (the flow_path rates' sum over the throats' node
+rows) and the fines' diameter.
 """
 
 import dataclasses
@@ -68,17 +80,24 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from taichi_lbmdem import ensemble, scaling
+from taichi_lbmdem import ensemble, scaling, units
 from taichi_lbmdem.coupling import SurfaceStressConfig
 from taichi_lbmdem.dem import ContactParams
 from taichi_lbmdem.domain import Domain
 from taichi_lbmdem.errors import ConfigError
 from taichi_lbmdem.scene import Face, Scene, Wall
-from taichi_lbmdem.units import viscosity_from_tau
+from taichi_lbmdem.units import Quantity, SIParameter, viscosity_from_tau
 
 FACE_X = 92.0  # upstream edge of the first grain column, at scale 1
 THROAT_X = 100  # the column of nodes through the first grains' centres, at scale 1
 GRAIN_COLUMNS_X = range(100, 335, 26)  # the grain columns' x at scale 1
+#: SI fields that replace lattice fields, converted at scale 1 (README, "Physical units")
+SI_PARAMETERS = {
+    "dp1_pa": SIParameter("dp1", Quantity.PRESSURE, "Pa"),
+    "fine_diameter_um": SIParameter("fine_diameter", Quantity.LENGTH, "um", 1e-6),
+    "grain_diameter_um": SIParameter("grain_diameter", Quantity.LENGTH, "um", 1e-6),
+    "impact_speed_m_s": SIParameter("impact_speed", Quantity.VELOCITY, "m/s"),
+}
 
 
 @dataclass
@@ -107,6 +126,20 @@ class Params:
     scale: float = 1.0  # nodes per length relative to the above; diffusive scaling (docstring, "Scale")
     perturbation: float = 0.0  # ensemble member: largest displacement of each fine [fine diameters]; 0: none
     perturbation_seed: int = 0  # ensemble member: seed of the displacements (the layout stays seed's)
+    # physical system (README, "Physical units"): 0 = not given; without dx_m, lattice units only
+    dx_m: float = 0.0  # node spacing [m] at scale 1 (x 1/scale)
+    fluid_viscosity_m2_s: float = 0.0  # kinematic viscosity nu [m^2/s]: dt = (tau - 1/2)/3 dx^2 / nu
+    time_step_s: float = 0.0  # or the time step dt [s] at scale 1 (x 1/scale^2), instead of the viscosity
+    fluid_density_kg_m3: float = 1000.0  # fluid density rho_f [kg/m^3] (water), the lattice density 1
+    dp1_pa: float = 0.0  # model 1's pressure drop per period [Pa], instead of dp1 (model 2: x 2.5)
+    fine_diameter_um: float = 0.0  # [micrometres], instead of fine_diameter
+    grain_diameter_um: float = 0.0  # [micrometres], instead of grain_diameter (the grains' centres stay)
+    impact_speed_m_s: float = 0.0  # DEM reference impact speed [m/s], instead of impact_speed
+
+
+def lattice(p: Params) -> Params:
+    """p with its SI fields converted into the lattice fields they replace (units.lattice_params)."""
+    return units.lattice_params(p, SI_PARAMETERS)
 
 
 def checked_scale(p: Params) -> float:
@@ -140,6 +173,7 @@ def throat_speed(p: Params) -> float:
 def groups(p: Params) -> scaling.Groups:
     """Re_p, Ga (0: no gravity acts on the neutrally buoyant fines), density ratio, St, Ma at the
     throat speed and the fines' diameter."""
+    p = lattice(p)
     return scaling.dimensionless_groups(throat_speed(p), p.fine_diameter * checked_scale(p), p.tau, 1.0, 0.0)
 
 
@@ -194,6 +228,7 @@ def fines_layout(p: Params) -> tuple[np.ndarray, np.ndarray]:
 
 
 def build(p: Params) -> Scene:
+    p = lattice(p)
     s = checked_scale(p)
     dp = pressure_drop(p)
     nx, ny = channel(p)
@@ -228,11 +263,21 @@ def build(p: Params) -> Scene:
                                  "face_x": face_x, "throat_x": throat_x},
                      "reference_velocity": throat_speed(p), "viscous_time": t_viscous,
                      "groups": dataclasses.asdict(groups(p))}
+    system = units.physical_system(p)
+    if system is not None:
+        system = system.refined(s)
+        scene.time_step = system.dt
+        scene.units = units.record(system, p.tau, SI_PARAMETERS,
+                                   {"dp1": scaling.pressure(p.dp1, s), "fine_diameter": fine_diameter,
+                                    "grain_diameter": p.grain_diameter * s, "impact_speed": impact_speed})
     gaps = throats(p)
+    throat_rows = sum(b - a + 1 for a, b in gaps)
     track = {"last": fx.copy(), "shift": np.zeros(n_fines)}
     peak = [0.0, 0.0, 0.0]
+    throat_peak = {"speed": 0.0}  # the largest mean speed in the three throats of the rows so far
     scene.keep("fines_track", track)
     scene.keep("path_peaks", peak)
+    scene.keep("throat_peak", throat_peak)
 
     def unwrapped_x(sim) -> np.ndarray:
         now = sim.particles.state.pos.to_numpy()[:n_fines, 0].astype(np.float64)
@@ -246,12 +291,14 @@ def build(p: Params) -> Scene:
         return lambda sim: float(sim.velocity()[throat_x, a : b + 1, 0].sum())
 
     def clogged(sim) -> float:
-        count = 0
+        count, total = 0, 0.0
         for k in range(3):
             q = path_flow(k)(sim)
+            total += q
             if sim.step_count >= 1000:
                 peak[k] = max(peak[k], q)
             count += int(peak[k] > 0 and q < 0.2 * peak[k])
+        throat_peak["speed"] = max(throat_peak["speed"], total / throat_rows)
         return float(count)
 
     def permeability(sim) -> float:
@@ -274,5 +321,7 @@ def build(p: Params) -> Scene:
     scene.add_diagnostic("penetration_max_D", lambda sim: penetration_max(sim) / fine_diameter)
     scene.add_diagnostic("penetration_mean_D", lambda sim: penetration_mean(sim) / fine_diameter)
     scene.add_diagnostic("permeability_D2", lambda sim: permeability(sim) / fine_diameter**2)
-    scene.on_finish(lambda sim: {"dp": dp, "fines": n_fines, "grains": len(gx), "throat_rows": gaps})
+    scene.on_finish(lambda sim: {"dp": dp, "fines": n_fines, "grains": len(gx), "throat_rows": gaps,
+                                 "groups": scaling.run_groups(throat_peak["speed"], fine_diameter, p.tau, 1.0, 0.0,
+                                                              "peak mean throat speed")})
     return scene

@@ -41,6 +41,14 @@ Ensemble members: ``--set perturbation=a`` (in mean diameters) moves every disc 
 packing by a random vector of length <= a D drawn from ``perturbation_seed`` (the member), never
 into contact (taichi_lbmdem/ensemble.py). ``seed`` makes every other random choice (sizes, jitter).
 
+Physical units (README, "Physical units", taichi_lbmdem/units.py): ``dx_m`` with
+``fluid_viscosity_m2_s`` (dt = (tau - 1/2)/3 dx^2 / nu) or ``time_step_s``, and
+``fluid_density_kg_m3``, declare the physical system; ``gravity_m_s2``, ``diameter_um``,
+``particle_density_kg_m3`` and ``impact_speed_m_s`` then replace gravity, diameter, density
+and impact_speed (SI_PARAMETERS; converted at scale 1, then scaled as those are). Giving both
+fields of a pair is refused. params.json's ``units`` records dx, dt, rho and every pair's
+lattice and SI values at the run's scale, and the ``time`` column is in seconds.
+
 Diagnostics (timeseries.csv, summary.json):
 - ``bed_height``: 90th percentile of the disc tops y + R [lattice units, from the bottom wall];
 - ``bed_porosity``: 1 - the disc area fraction of the box interior below ``bed_height`` (area
@@ -56,6 +64,9 @@ The same at every scale (D = the mean diameter at the scale, nu = (tau - 1/2)/3)
 - ``bed_height_D``, ``bed_sag_D``: bed_height / D, bed_sag / D;
 - ``settling_reynolds``: mean_settling_speed D / nu.
 The porosities and ``particle_kinetic_energy`` are scale-free already (in 2D M ~ s^2, v^2 ~ s^-2).
+summary.json's ``groups``: Re_p, Ga, St, Ma (scaling.run_groups) at the run's peak
+``mean_settling_speed`` over its rows (the block's terminal speed once it has reached it) and the
+mean diameter.
 """
 
 import dataclasses
@@ -63,13 +74,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from taichi_lbmdem import ensemble, scaling
+from taichi_lbmdem import ensemble, scaling, units
 from taichi_lbmdem.coupling import SurfaceStressConfig
 from taichi_lbmdem.dem import ContactParams
 from taichi_lbmdem.domain import Domain
 from taichi_lbmdem.errors import ConfigError
 from taichi_lbmdem.scene import Face, Scene, Wall
-from taichi_lbmdem.units import viscosity_from_tau
+from taichi_lbmdem.units import Quantity, SIParameter, viscosity_from_tau
+
+#: SI fields that replace lattice fields, converted at scale 1 (README, "Physical units")
+SI_PARAMETERS = {
+    "gravity_m_s2": SIParameter("gravity", Quantity.ACCELERATION, "m/s^2"),
+    "diameter_um": SIParameter("diameter", Quantity.LENGTH, "um", 1e-6),
+    "particle_density_kg_m3": SIParameter("density", Quantity.DENSITY, "kg/m^3"),
+    "impact_speed_m_s": SIParameter("impact_speed", Quantity.VELOCITY, "m/s"),
+}
 
 
 @dataclass
@@ -99,6 +118,20 @@ class Params:
     scale: float = 1.0  # nodes per length relative to the above; diffusive scaling (docstring, "Scale")
     perturbation: float = 0.0  # ensemble member: largest displacement of each disc [mean diameters]; 0: none
     perturbation_seed: int = 0  # ensemble member: seed of the displacements (the packing stays seed's)
+    # physical system (README, "Physical units"): 0 = not given; without dx_m, lattice units only
+    dx_m: float = 0.0  # node spacing [m] at scale 1 (x 1/scale)
+    fluid_viscosity_m2_s: float = 0.0  # kinematic viscosity nu [m^2/s]: dt = (tau - 1/2)/3 dx^2 / nu
+    time_step_s: float = 0.0  # or the time step dt [s] at scale 1 (x 1/scale^2), instead of the viscosity
+    fluid_density_kg_m3: float = 1000.0  # fluid density rho_f [kg/m^3] (water), the lattice density 1
+    gravity_m_s2: float = 0.0  # g [m/s^2], instead of gravity
+    diameter_um: float = 0.0  # mean disc diameter [micrometres], instead of diameter
+    particle_density_kg_m3: float = 0.0  # disc density rho_s [kg/m^3], instead of density (= rho_s / rho_f)
+    impact_speed_m_s: float = 0.0  # DEM reference impact speed [m/s], instead of impact_speed
+
+
+def lattice(p: Params) -> Params:
+    """p with its SI fields converted into the lattice fields they replace (units.lattice_params)."""
+    return units.lattice_params(p, SI_PARAMETERS)
 
 
 def checked_scale(p: Params) -> float:
@@ -121,6 +154,7 @@ def settling_speed(p: Params) -> float:
 
 def groups(p: Params) -> scaling.Groups:
     """Re_p, Ga, density ratio, St, Ma at the settling speed and the mean diameter."""
+    p = lattice(p)
     s = checked_scale(p)
     return scaling.dimensionless_groups(settling_speed(p), p.diameter * s, p.tau, p.density,
                                         scaling.acceleration(p.gravity, s))
@@ -171,6 +205,7 @@ def covered_fraction(x, y, radius, x0, x1, y0, y1, refine: int = 4) -> float:
 
 
 def build(p: Params) -> Scene:
+    p = lattice(p)
     s = checked_scale(p)
     nx, ny = box(p)
     walls = {face: Wall() for face in Face}
@@ -198,6 +233,12 @@ def build(p: Params) -> Scene:
                                  "output_every": scene.output_every, "frame_every": scene.frame_every},
                      "reference_velocity": settling_speed(p), "viscous_time": t_viscous,
                      "groups": dataclasses.asdict(groups(p))}
+    system = units.physical_system(p)
+    if system is not None:
+        system = system.refined(s)
+        scene.time_step = system.dt
+        scene.units = units.record(system, p.tau, SI_PARAMETERS, {"gravity": gravity, "diameter": d_mean,
+                                                                  "density": p.density, "impact_speed": impact_speed})
 
     def discs(sim):
         pos = sim.particles.state.pos.to_numpy().astype(np.float64)
@@ -232,8 +273,13 @@ def build(p: Params) -> Scene:
     scene.add_diagnostic("lower_porosity", lower_porosity)
     scene.add_diagnostic("bed_sag", bed_sag)
     scene.add_diagnostic("particle_kinetic_energy", kinetic_energy)
+    peak = {"settling_speed": 0.0}  # the largest mean_settling_speed of the rows so far
+    scene.keep("settling_peak", peak)
+
     def settling_speed_now(sim) -> float:
-        return float(-sim.particles.state.vel.to_numpy()[:, 1].mean())
+        speed = float(-sim.particles.state.vel.to_numpy()[:, 1].mean())
+        peak["settling_speed"] = max(peak["settling_speed"], speed)
+        return speed
 
     scene.add_diagnostic("mean_settling_speed", settling_speed_now)
     scene.add_diagnostic("time_star", lambda sim: sim.step_count / t_viscous)
@@ -241,5 +287,7 @@ def build(p: Params) -> Scene:
     scene.add_diagnostic("bed_sag_D", lambda sim: bed_sag(sim) / d_mean)
     scene.add_diagnostic("settling_reynolds", lambda sim: settling_speed_now(sim) * d_mean / nu)
     area = float(np.pi * (radius**2).sum() / (nx - 1) / (ny - 1))
-    scene.on_finish(lambda sim: {"particles": len(d), "solid_area_fraction": area})
+    scene.on_finish(lambda sim: {"particles": len(d), "solid_area_fraction": area,
+                                 "groups": scaling.run_groups(peak["settling_speed"], d_mean, p.tau, p.density,
+                                                              gravity, "peak mean_settling_speed")})
     return scene

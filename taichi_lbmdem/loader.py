@@ -10,6 +10,7 @@ import traceback
 import typing
 from pathlib import Path
 
+from . import units
 from .errors import ConfigError
 from .scene import Scene
 
@@ -111,9 +112,15 @@ def apply_overrides(params_type, overrides: list[str], option: str = "--set"):
 
 def build_scene(path: str, overrides: list[str] | None = None, option: str = "--set") -> tuple[Scene, dict]:
     """The scene file's Scene with `key=value` overrides (named ``option`` in messages), and its
-    resolved parameters (also ``scene.params``)."""
+    resolved parameters (also ``scene.params``). A scene file's ``SI_PARAMETERS`` (a dict of
+    :class:`~taichi_lbmdem.units.SIParameter`) names SI fields that replace lattice fields: an
+    override of both is refused, even at the lattice field's default."""
     module = load_scene_module(path)
     params = apply_overrides(module.Params, overrides or [], option)
+    si_fields = getattr(module, "SI_PARAMETERS", None)  # SI alternatives of lattice fields (units.SIParameter)
+    if si_fields:
+        given = {item.split("=", 1)[0].strip() for item in overrides or []}
+        units.check_si_fields(params, si_fields, given)
     try:
         scene = module.build(params)
     except ConfigError:

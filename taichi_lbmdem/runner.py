@@ -159,8 +159,8 @@ class _Loop:
         # steps: this run's total (--steps, else the scene's); scene_steps: the scene's own count at
         # its scale; params["steps"]: the Params value as given (the s = 1 count for scaled scenes)
         rundir.write_params({"scene": scene.name, "steps": self.total, "scene_steps": scene.steps, "params": params,
-                             "derived": scene.derived, "arch": runtime.arch_name(), "fp": runtime.precision(),
-                             "fast_compile": runtime.fast_compile(),
+                             "derived": scene.derived, "units": scene.units, "arch": runtime.arch_name(),
+                             "fp": runtime.precision(), "fast_compile": runtime.fast_compile(),
                              "provenance": {**self.provenance, **run_provenance(self.command)}})
         rundir.write_summary(scene=scene.name, grid=[self.sim.nx, self.sim.ny], steps=0, wall_seconds=0.0, mlups=0.0,
                              arch=runtime.arch_name(), fp=runtime.precision(), status="running")

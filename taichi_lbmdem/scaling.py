@@ -133,3 +133,12 @@ def dimensionless_groups(velocity: float, diameter: float, tau: float, density_r
     galileo = math.sqrt(abs(density_ratio - 1.0) * abs(gravity) * diameter**3) / nu
     return Groups(reynolds=reynolds, galileo=galileo, density_ratio=density_ratio,
                   stokes=density_ratio * reynolds / 9.0, mach=mach(velocity))
+
+
+def run_groups(velocity: float, diameter: float, tau: float, density_ratio: float, gravity: float,
+               source: str) -> dict:
+    """summary.json's ``groups``: :func:`dimensionless_groups` at a speed measured in the run
+    (``velocity``, lattice units), with that speed, the ``diameter`` and which speed it is
+    (``velocity_source``: e.g. "peak mean_settling_speed")."""
+    groups = dimensionless_groups(velocity, diameter, tau, density_ratio, gravity)
+    return {**dataclasses.asdict(groups), "velocity": velocity, "diameter": diameter, "velocity_source": source}

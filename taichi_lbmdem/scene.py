@@ -86,9 +86,11 @@ class Scene:
 
     Attributes set after construction: ``frame_every`` (steps between frames of frames.npz and
     animation.mp4; 0, the default, records none), ``frame_field`` ("vy" or "speed"),
-    ``frame_crop`` ((x0, x1, y0, y1), half-open), ``video`` (False: no MP4) and ``derived`` (a
+    ``frame_crop`` ((x0, x1, y0, y1), half-open), ``video`` (False: no MP4), ``derived`` (a
     dict of what the scene derives from its Params, e.g. its lattice values at a scale and its
-    dimensionless groups; params.json records it under ``derived``).
+    dimensionless groups; params.json records it under ``derived``) and ``units`` (the physical
+    system, :func:`taichi_lbmdem.units.record`: dx [m], dt [s], rho [kg/m^3], ...; params.json's
+    ``units``, null where None, the default: lattice units only).
     """
 
     def __init__(
@@ -139,6 +141,7 @@ class Scene:
         self.frame_crop: tuple | None = None  # (x0, x1, y0, y1) window of the frames, half-open; None: all
         self.video = True  # write animation.mp4 (the CLI's --no-video turns it off)
         self.derived: dict = {}  # values derived from the Params, recorded in params.json
+        self.units: dict | None = None  # the physical system (units.record), params.json's "units"; None: lattice only
 
     # -- particles -------------------------------------------------------------------
     def add_particles(self, x, y, diameter, density, fixed=None, vx=None, vy=None, omega=None, *,

@@ -10,6 +10,7 @@ import pytest
 from taichi_lbmdem.cli import main
 
 from .conftest import FP
+from .test_units import check_run_groups
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENES = sorted((ROOT / "scenes").glob("*.py"))
@@ -21,7 +22,7 @@ def test_scene_runs_through_cli(scene, tmp_path, capsys):
     kept: every scene is closed or periodic, so no fluid enters or leaves. Bounds: 1e-5 relative
     for the fluid-only channel (measured 1e-7 over 200 steps, f32 and f64); 1 % with moving discs,
     whose covering and uncovering of nodes is the only change left (measured -0.49 % sediment,
-    +0.08 % porous)."""
+    +0.08 % porous). The dimensionless groups in summary.json: tests/test_units.py::check_run_groups."""
     out = tmp_path / scene.stem
     code = main([str(scene), "--steps", "200", "--out", str(out), "--quiet", "--no-video", "--fp", str(FP),
                  "--set", "output_every=100"])
@@ -41,6 +42,8 @@ def test_scene_runs_through_cli(scene, tmp_path, capsys):
         assert list(frames["step"]) == [0, 100, 200]
         assert frames["x"].shape == (3, len(frames["diameter"]))
         assert np.isfinite(frames["x"]).all() and np.isfinite(frames["fx"]).all()
+    if "groups" in summary:  # the scenes with discs: Re, Ga, St, Ma from the run's own numbers
+        check_run_groups(out)
 
 
 def test_sediment_regression_moments():
