@@ -51,7 +51,7 @@ def lattice(p: Params) -> Params:
 
 def exact_profile(p: Params) -> np.ndarray:
     p = lattice(p)
-    nu = (p.tau - 0.5) / 3.0
+    nu = units.viscosity_from_tau(p.tau)
     gradient = p.dp / p.nx
     y = np.arange(p.ny, dtype=np.float64)
     return gradient / (2.0 * nu) * y * (p.ny - 1 - y)
