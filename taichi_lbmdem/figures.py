@@ -1,11 +1,13 @@
 """The paper's figures 4 and 6 from saved run directories, the field recorder that feeds them, and
 the ensemble figure of a sweep directory (taichi_lbmdem.sweep).
 
-``frames.npz`` in a run directory, rewritten atomically at every saved frame (like
-``particles.npz``, see :mod:`taichi_lbmdem.output`):
+``frames.h5`` in a run directory, appended to at every saved frame and readable while the run
+goes (taichi_lbmdem.store), exported to ``frames.npz`` with the same arrays when the run ends:
 
 - ``step`` (frames,) int64 and ``time`` (frames,) float64;
 - ``velocity`` (frames, wx, wy, 2) float32: the fluid velocity on the saved window, lattice units;
+- ``density`` (frames, wx, wy) float32: the fluid density rho there (pressure = rho / 3), lattice
+  units; absent in files written before it was recorded;
 - ``solid`` (wx, wy) bool: the solid nodes of the window;
 - ``origin`` (2,) int64: the lattice node (x, y) of the window's first node (0, 0 when whole);
 - ``grid`` (2,) int64: the full lattice size (nx, ny).
@@ -46,9 +48,11 @@ from .render import (
     streamline_image,
     write_png,
 )
+from .store import Recorder, read_saved
 
 log = logging.getLogger(__name__)
 
+FRAMES_STEM, PARTICLES_STEM = "frames", "particles"
 FRAMES_FILE = "frames.npz"
 PARTICLES_FILE = "particles.npz"
 FIG6_CROP: Crop = (80, 185, 0, 100)
@@ -59,70 +63,77 @@ FIG6_CROP: Crop = (80, 185, 0, 100)
 
 
 class FieldRecorder:
-    """Accumulates velocity frames of a lattice window and rewrites ``frames.npz`` atomically
-    after each one. solid: the (nx, ny) solid mask of the full lattice; crop: the saved window
+    """Velocity (and density) frames of a lattice window, appended to ``frames.h5`` one by one
+    (taichi_lbmdem.store: O(1) a frame, readable while the run goes); :meth:`close` exports
+    ``frames.npz``. solid: the (nx, ny) solid mask of the full lattice; crop: the saved window
     (x0, x1, y0, y1), half-open, default the whole lattice."""
 
     def __init__(self, run_dir: str | os.PathLike, solid: np.ndarray, crop: Crop | None = None):
         solid = np.asarray(solid, bool)
-        self.path = Path(run_dir) / FRAMES_FILE
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.grid = solid.shape
         x0, x1, y0, y1 = resolve_crop(*self.grid, crop)
         self.window = (slice(x0, x1), slice(y0, y1))
         self.origin = (x0, y0)
         self.solid = solid[self.window].copy()
-        self.steps: list[int] = []
-        self.times: list[float] = []
-        self.velocity: list[np.ndarray] = []
+        static = {"solid": self.solid, "origin": np.asarray(self.origin, np.int64),
+                  "grid": np.asarray(self.grid, np.int64)}
+        self.recorder = Recorder(run_dir, FRAMES_STEM, static)
+        self.path = self.recorder.npz_path
+        self.saved: FieldFrames | None = None  # the frames a resumed recorder continues
 
     @classmethod
     def resume(cls, run_dir: str | os.PathLike, upto: int | None = None) -> FieldRecorder:
-        """A recorder that continues the ``frames.npz`` already in ``run_dir`` (its frames up to
-        step ``upto``, default all)."""
+        """A recorder that continues the frames already in ``run_dir`` (``frames.h5``, else
+        ``frames.npz``), cut back to those up to step ``upto`` (default all); ``saved`` holds
+        them."""
         frames = load_frames(run_dir)
-        if upto is not None:
-            keep = frames.step <= upto
-            frames = FieldFrames(step=frames.step[keep], time=frames.time[keep], velocity=frames.velocity[keep],
-                                 solid=frames.solid, origin=frames.origin, grid=frames.grid)
         wx, wy = frames.solid.shape
         ox, oy = frames.origin
         solid = np.zeros(frames.grid, bool)
         solid[ox:ox + wx, oy:oy + wy] = frames.solid
         recorder = cls(run_dir, solid, (ox, ox + wx, oy, oy + wy))
-        recorder.steps = frames.step.tolist()
-        recorder.times = frames.time.tolist()
-        recorder.velocity = list(frames.velocity)
+        kept = recorder.recorder.resume(int(frames.step[-1]) if upto is None else upto)
+        recorder.saved = FieldFrames(step=kept["step"], time=kept["time"], velocity=kept["velocity"],
+                                     solid=frames.solid, origin=frames.origin, grid=frames.grid,
+                                     density=kept.get("density"))
         return recorder
 
-    def add(self, step: int, velocity: np.ndarray, time: float | None = None) -> None:
-        """Append the (nx, ny, 2) velocity at ``step`` (``time`` defaults to the step: dt = 1);
-        a repeated step is ignored."""
+    def add(self, step: int, velocity: np.ndarray, time: float | None = None,
+            density: np.ndarray | None = None) -> None:
+        """Append the (nx, ny, 2) velocity at ``step`` (``time`` defaults to the step: dt = 1)
+        and, if given, the (nx, ny) density (every frame of a recorder has one, or none does); a
+        repeated step is ignored."""
         velocity = np.asarray(velocity)
         if velocity.shape != (*self.grid, 2):
             raise ValueError(f"velocity has shape {velocity.shape}, expected {(*self.grid, 2)}")
-        if self.steps and self.steps[-1] == step:
-            return
-        self.steps.append(int(step))
-        self.times.append(float(step if time is None else time))
-        self.velocity.append(velocity[self.window].astype(np.float32))
-        arrays = {"step": np.asarray(self.steps, np.int64), "time": np.asarray(self.times, np.float64),
-                  "velocity": np.stack(self.velocity), "solid": self.solid,
-                  "origin": np.asarray(self.origin, np.int64), "grid": np.asarray(self.grid, np.int64)}
-        atomic_write(self.path, lambda tmp: np.savez(tmp, **arrays))
+        frame = {"step": np.int64(step), "time": np.float64(step if time is None else time),
+                 "velocity": velocity[self.window].astype(np.float32)}
+        if density is not None:
+            density = np.asarray(density)
+            if density.shape != self.grid:
+                raise ValueError(f"density has shape {density.shape}, expected {self.grid}")
+            frame["density"] = density[self.window].astype(np.float32)
+        self.recorder.add(frame)
+
+    def close(self, export: bool = True) -> None:
+        """Close ``frames.h5``; export: write ``frames.npz`` from it."""
+        self.recorder.close(export)
 
 
 def save_field_frame(run_dir: str | os.PathLike, step: int, velocity: np.ndarray, *,
-                     solid: np.ndarray | None = None, crop: Crop | None = None, time: float | None = None) -> None:
-    """Append one frame to ``run_dir/frames.npz`` without keeping a recorder: the first call
-    creates the file (solid: default no solid nodes; crop: default the whole lattice), later
-    calls continue it (and ignore solid and crop)."""
-    if (Path(run_dir) / FRAMES_FILE).exists():
+                     solid: np.ndarray | None = None, crop: Crop | None = None, time: float | None = None,
+                     density: np.ndarray | None = None) -> None:
+    """Append one frame to ``run_dir``'s frames without keeping a recorder: the first call
+    creates them (solid: default no solid nodes; crop: default the whole lattice), later calls
+    continue them (and ignore solid and crop). Each call rewrites the store and the npz (O(frames)):
+    for many frames keep a :class:`FieldRecorder`."""
+    if read_saved(run_dir, FRAMES_STEM) is not None:
         recorder = FieldRecorder.resume(run_dir)
     else:
         velocity = np.asarray(velocity)
         recorder = FieldRecorder(run_dir, np.zeros(velocity.shape[:2], bool) if solid is None else solid, crop)
-    recorder.add(step, velocity, time)
+    recorder.add(step, velocity, time, density)
+    recorder.close()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -131,7 +142,7 @@ def save_field_frame(run_dir: str | os.PathLike, step: int, velocity: np.ndarray
 
 @dataclass(frozen=True)
 class FieldFrames:
-    """The contents of ``frames.npz``."""
+    """The contents of ``frames.h5`` / ``frames.npz``; density is None in files without it."""
 
     step: np.ndarray
     time: np.ndarray
@@ -139,6 +150,7 @@ class FieldFrames:
     solid: np.ndarray
     origin: tuple[int, int]
     grid: tuple[int, int]
+    density: np.ndarray | None = None
 
     def nearest(self, step: int) -> int:
         """Index of the frame nearest to ``step``."""
@@ -146,23 +158,26 @@ class FieldFrames:
 
 
 def load_frames(run_dir: str | os.PathLike) -> FieldFrames:
+    """The saved fluid frames of a run directory: ``frames.h5`` (also while its run goes on),
+    else ``frames.npz``."""
+    data = read_saved(run_dir, FRAMES_STEM)
     path = Path(run_dir) / FRAMES_FILE
-    if not path.exists():
+    if data is None:
         raise ConfigError(f"{path}: no saved fluid frames; run the scene with field frames enabled")
-    with np.load(path) as data:
-        if len(data["step"]) == 0:
-            raise ConfigError(f"{path}: holds no frames")
-        return FieldFrames(step=data["step"], time=data["time"], velocity=data["velocity"], solid=data["solid"],
-                           origin=tuple(int(v) for v in data["origin"]), grid=tuple(int(v) for v in data["grid"]))
+    if len(data["step"]) == 0:
+        raise ConfigError(f"{path}: holds no frames")
+    return FieldFrames(step=data["step"], time=data["time"], velocity=data["velocity"], solid=data["solid"],
+                       origin=tuple(int(v) for v in data["origin"]), grid=tuple(int(v) for v in data["grid"]),
+                       density=data.get("density"))
 
 
 def load_particle_frames(run_dir: str | os.PathLike) -> dict[str, np.ndarray] | None:
-    """The arrays of ``particles.npz``, or None for a run without discs."""
-    path = Path(run_dir) / PARTICLES_FILE
-    if not path.exists():
+    """The arrays of ``particles.h5`` (also while its run goes on), else ``particles.npz``; None
+    for a run without discs."""
+    data = read_saved(run_dir, PARTICLES_STEM)
+    if data is None:
         return None
-    with np.load(path) as data:
-        return {k: data[k] for k in ("step", "x", "y", "angle", "diameter", "fixed")}
+    return {k: data[k] for k in ("step", "x", "y", "angle", "diameter", "fixed")}
 
 
 def particles_at(frames: dict[str, np.ndarray] | None, step: int, origin: tuple[int, int]) -> dict | None:

@@ -4,9 +4,12 @@
 - ``timeseries.csv``: one row every ``output_every`` steps, flushed after each row. Columns:
   ``step, time, mass, kinetic_energy, max_speed``, then the scene's diagnostics, then
   ``mass_drift`` (the relative change of ``mass`` since step 0).
-- ``particles.npz`` (scenes with discs): rewritten atomically at every saved frame, with arrays
-  ``step`` (frames,), ``x, y, angle, vx, vy, omega, fx, fy, torque`` (frames, particles) and
-  ``diameter, density, fixed`` (particles,). fx, fy, torque are hydrodynamic plus contact.
+- ``particles.h5`` (scenes with discs): appended to at every saved frame, readable while the run
+  goes (store.py), with arrays ``step`` (frames,), ``x, y, angle, vx, vy, omega, fx, fy, torque``
+  (frames, particles) and ``diameter, density, fixed`` (particles,). fx, fy, torque are
+  hydrodynamic plus contact. ``particles.npz``: the same arrays, exported when the run ends.
+- ``frames.h5`` / ``frames.npz`` (scenes with ``frame_every``): the same for the fluid frames
+  (figures.py).
 - ``summary.json``: rewritten atomically at every row and at the end. Keys: ``scene``, ``grid``
   [nx, ny], ``steps`` (steps done), ``wall_seconds``, ``mlups``, ``arch``, ``fp``, ``status``
   ("running", then "ok", "diverged", "interrupted" or "failed"), ``message`` (why it stopped, if
@@ -55,7 +58,7 @@ def _jsonable(value):
 
 #: Files and folders a run writes into its directory; --overwrite removes these (and only these).
 RUN_FILES = ("params.json", "summary.json", "timeseries.csv", "particles.npz", "frames.npz", "animation.mp4",
-             "fluid.pvd", "discs.pvd", "vtk", "imgui.ini", "checkpoints", "running.pid")
+             "fluid.pvd", "discs.pvd", "vtk", "imgui.ini", "checkpoints", "running.pid", "particles.h5", "frames.h5")
 #: Holds "<pid> <host>" of the process writing the run while it runs; removed when it ends.
 WRITER_FILE = "running.pid"
 RUN_PATTERNS = ("screenshot_*.png", "*.tmp", "*.tmp.*")
@@ -254,29 +257,25 @@ FRAME_KEYS = ("x", "y", "angle", "vx", "vy", "omega", "fx", "fy", "torque")
 
 
 class ParticleRecorder:
-    """Accumulates particle frames and rewrites particles.npz atomically after each one."""
+    """Particle frames appended to particles.h5 one by one (taichi_lbmdem.store); :meth:`close`
+    exports particles.npz."""
 
     def __init__(self, path: Path, diameter, density, fixed):
-        self.path = Path(path) / "particles.npz"
-        self.static = {"diameter": np.asarray(diameter), "density": np.asarray(density), "fixed": np.asarray(fixed)}
-        self.steps: list[int] = []
-        self.frames: dict[str, list] = {k: [] for k in FRAME_KEYS}
+        from .store import Recorder
+
+        self.recorder = Recorder(path, "particles", {"diameter": np.asarray(diameter),
+                                                     "density": np.asarray(density), "fixed": np.asarray(fixed)})
+        self.path = self.recorder.npz_path
 
     def resume(self, step: int) -> None:
-        """Continue the particles.npz in the folder with its frames up to ``step``."""
-        if not self.path.exists():
-            return
-        with np.load(self.path) as data:
-            keep = data["step"] <= step
-            self.steps = data["step"][keep].tolist()
-            self.frames = {k: list(data[k][keep]) for k in FRAME_KEYS}
+        """Continue the particle frames in the folder (particles.h5, else particles.npz) with
+        those up to ``step``."""
+        self.recorder.resume(step)
 
     def add(self, step: int, snapshot: dict) -> None:
-        if self.steps and self.steps[-1] == step:
-            return
-        self.steps.append(int(step))
-        for k in FRAME_KEYS:
-            self.frames[k].append(np.asarray(snapshot[k], dtype=np.float64))
-        arrays = {"step": np.asarray(self.steps, dtype=np.int64), **{k: np.stack(v) for k, v in self.frames.items()},
-                  **self.static}
-        atomic_write(self.path, lambda tmp: np.savez(tmp, **arrays))
+        self.recorder.add({"step": np.int64(step),
+                           **{k: np.asarray(snapshot[k], dtype=np.float64) for k in FRAME_KEYS}})
+
+    def close(self, export: bool = True) -> None:
+        """Close particles.h5; export: write particles.npz from it."""
+        self.recorder.close(export)

@@ -144,7 +144,7 @@ class _Loop:
             status, message = "failed", f"{type(exc).__name__}: {exc}"
             raised = exc
         with signals.deferred():
-            self.close_outputs()
+            self.close_outputs(quiet=raised is not None)
             if status != "ok":
                 self.end(status, message, extra)
             self.rundir.close()
@@ -298,13 +298,19 @@ class _Loop:
             if resume_step is not None:
                 self.vtk.resume(resume_step)
 
-    def close_outputs(self) -> None:
+    def close_outputs(self, quiet: bool = False) -> None:
+        """The MP4 finished, the stores closed and exported to particles.npz and frames.npz.
+        quiet: the run failed already (a full disk): a failed export is not reported again."""
         self.progress.close()
-        if self.frames:
+        closing = [("animation.mp4", self.frames), ("particles.npz", self.recorder),
+                   ("frames.npz", self.frames and self.frames.fields)]
+        for name, output in closing:
+            if not output:
+                continue
             try:
-                self.frames.close()
+                output.close()
             except Exception as exc:  # noqa: BLE001 (the summary must still be written)
-                log.error("animation.mp4 could not be finished: %s", exc)
+                (log.debug if quiet else log.error)("%s could not be finished: %s", name, exc)
 
     def os_error_message(self, exc: OSError) -> str:
         if exc.errno in (errno.ENOSPC, errno.EDQUOT):
@@ -314,19 +320,21 @@ class _Loop:
 
 
 class FrameOutput:
-    """Velocity frames (frames.npz, for the figures) and, unless turned off, animation.mp4.
+    """Velocity and density frames (frames.h5, for the figures) and, unless turned off,
+    animation.mp4.
 
     If ffmpeg stops (killed, crashed) the run goes on without the video: the unfinished MP4,
     which no player could open, is removed, and summary.json says why (``video_error``)."""
 
     def __init__(self, scene: Scene, sim: Simulation, path, rundir: RunDirectory, resume_step: int | None = None,
                  vmax: float | None = None):
-        from .figures import FieldRecorder
+        from .figures import FRAMES_STEM, FieldRecorder
         from .render import FrameRenderer, VideoWriter
+        from .store import read_saved
 
         self.sim, self.scene, self.rundir = sim, scene, rundir
         self.solid = sim.model.static_types != 0  # static solids; discs are drawn as discs
-        resuming = resume_step is not None and (path / "frames.npz").exists()
+        resuming = resume_step is not None and read_saved(path, FRAMES_STEM) is not None
         self.fields = (FieldRecorder.resume(path, resume_step) if resuming
                        else FieldRecorder(path, self.solid, scene.frame_crop))
         self.renderer = FrameRenderer(sim.nx, sim.ny, field=scene.frame_field, crop=scene.frame_crop, vmax=vmax,
@@ -344,14 +352,15 @@ class FrameOutput:
         return None if self.renderer is None else self.renderer.vmax
 
     def render_saved(self, path) -> None:
-        """A resumed run's video: its frames so far rendered again from frames.npz and the
+        """A resumed run's video: its frames so far rendered again from the saved frames and
         particle frames (the stopped run's MP4 may be unfinished, and cannot be appended to)."""
         from .figures import load_particle_frames, particles_at
 
         saved = load_particle_frames(path)
         velocity = np.zeros((self.sim.nx, self.sim.ny, 2))
         window = self.fields.window
-        for step, when, frame in zip(self.fields.steps, self.fields.times, self.fields.velocity):
+        frames, self.fields.saved = self.fields.saved, None
+        for step, when, frame in zip(frames.step, frames.time, frames.velocity):
             velocity[window] = frame
             particles = None
             if self.discs is not None:
@@ -362,7 +371,7 @@ class FrameOutput:
         sim = self.sim
         velocity = sim.velocity()
         time = sim.step_count * self.scene.time_step
-        self.fields.add(sim.step_count, velocity, time=time)
+        self.fields.add(sim.step_count, velocity, time=time, density=sim.density())
         if self.video is not None:
             particles = None
             if self.discs is not None:
@@ -392,6 +401,7 @@ class FrameOutput:
         self.rundir.write_summary(video_error=message)
 
     def close(self) -> None:
+        """The MP4 finished (frames.h5 is closed by the run, see _Loop.close_outputs)."""
         if self.video is not None:
             self.video.close()
 
