@@ -83,10 +83,10 @@ def _main(args) -> int:
     out = args.out or default_out(scene.name)
     if args.no_video:
         scene.video = False
-    if args.gui:
-        return _gui(args, scene, out)
     provenance = {"scene_file": str(Path(args.scene).resolve()), "scene_sha256": file_hash(args.scene),
                   "overrides": list(args.overrides)}
+    if args.gui:
+        return _gui(args, scene, out, params, provenance)
     summary = run(scene, out, steps=args.steps, quiet=args.quiet, params=params, overwrite=args.overwrite,
                   vtk_every=args.vtk_every, checkpoint_every=args.checkpoint_every, provenance=provenance,
                   command=command_line())
@@ -182,18 +182,18 @@ def _report(name: str, summary: dict, out: str) -> int:
     return EXIT_OK
 
 
-def _gui(args, scene, out: str) -> int:
+def _gui(args, scene, out: str, params: dict, provenance: dict) -> int:
+    """--gui: the run directory of a batch run (params.json, timeseries.csv, summary.json), and
+    the same exit statuses."""
     from .interactive import InteractiveRun
     from .output import prepare_out
+    from .provenance import command_line
 
     prepare_out(out, args.overwrite)
     batch = scene.frame_every or scene.output_every
-    result = InteractiveRun(scene, out, batch, scene.steps if args.steps is None else args.steps).run()
-    if result["diverged"]:
-        log.error("%s", result["diverged"])
-        return EXIT_DIVERGED
-    log.info("%s: %d steps; screenshots in %s", scene.name, result["steps"], out)
-    return EXIT_OK
+    steps = scene.steps if args.steps is None else args.steps
+    summary = InteractiveRun(scene, out, batch, steps, provenance=provenance, command=command_line()).run(params)
+    return _report(scene.name, summary, out)
 
 
 def _short(v):

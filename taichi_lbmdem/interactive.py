@@ -7,17 +7,26 @@ a copy of the scene's first mobile disc (up to SPARE_DISCS of them; refused, wit
 a solid or too close to a disc or wall). The frames are drawn by the same renderer as the MP4
 (its NumPy back end: the window is the only GGUI window of the process) and shown through
 GGUI's canvas, so a display with Vulkan is needed (under Xvfb, the software driver serves).
+
+The run directory is a batch run's (runner.py): params.json, timeseries.csv (a row after the
+batch that reaches each multiple of ``output_every``, and one at the end) and summary.json,
+ending in ``ok``, ``diverged``, ``interrupted`` or ``failed``; besides them only the screenshots,
+no frames or particle files (discs added with the mouse change the particle count).
 """
 
 from __future__ import annotations
 
 import logging
+import time
 from pathlib import Path
 
 import numpy as np
 
-from .errors import ConfigError, DivergenceError
+from .errors import ConfigError
+from .guards import check_state
+from .output import RunDirectory
 from .render import destroy_window
+from .runner import _Loop, runtime_sync
 from .scene import Scene
 from .simulation import Simulation
 
@@ -29,22 +38,22 @@ KEYS_HELP = ("space: pause/resume, n: step, up/down: pressure drop +-10 %, p: sc
 SPARE_DISCS = 32
 
 
-class InteractiveRun:
-    """A scene advanced ``batch`` steps per frame in a GGUI window."""
+class InteractiveRun(_Loop):
+    """A scene advanced ``batch`` steps per frame in a GGUI window, up to ``max_steps``, writing
+    the run directory ``out`` (see the module docstring; the CLI prepares it with prepare_out).
+    provenance and command: as for runner.run."""
 
-    def __init__(self, scene: Scene, out: str, batch: int, max_steps: int):
+    def __init__(self, scene: Scene, out: str, batch: int, max_steps: int, provenance: dict | None = None,
+                 command: list[str] | str = ""):
         import taichi as ti
 
         from .render import FrameRenderer
 
         self.ti = ti
-        self.sim = Simulation(scene, spare_discs=SPARE_DISCS)
-        self.scene = scene
-        self.batch, self.max_steps = max(1, int(batch)), int(max_steps)
-        self.out = Path(out)
-        self.out.mkdir(parents=True, exist_ok=True)
-        model = self.sim.model
-        self.renderer = FrameRenderer(self.sim.nx, self.sim.ny, field=scene.frame_field, crop=scene.frame_crop,
+        sim = Simulation(scene, spare_discs=SPARE_DISCS)
+        self.batch = max(1, int(batch))
+        model = sim.model
+        self.renderer = FrameRenderer(sim.nx, sim.ny, field=scene.frame_field, crop=scene.frame_crop,
                                       title=scene.name, backend="fallback",
                                       periodic=(model.periodic_x, model.periodic_y))
         self.solid = model.static_types != 0
@@ -53,10 +62,16 @@ class InteractiveRun:
         try:
             self.window = ti.ui.Window(f"taichi_lbmdem: {scene.name}", (width, height), vsync=False)
         except Exception as exc:  # noqa: BLE001 (GGUI raises plain RuntimeErrors without a display or Vulkan)
+            sim.close()
             raise ConfigError(f"--gui needs a display with Vulkan ({exc}); run without --gui") from None
+        rundir = RunDirectory(out, [name for name, _ in scene.diagnostics])
+        super().__init__(scene, sim, rundir, int(max_steps), time.perf_counter(), quiet=True, vtk_every=0,
+                         provenance=provenance, command=command)
+        self.out = rundir.path
         self.canvas = self.window.get_canvas()
         self.image = ti.Vector.field(3, ti.f32, shape=(width, height))
         self.paused = False
+        self.compiled = False
         self.screenshots: list[Path] = []
 
     def frame(self) -> np.ndarray:
@@ -71,7 +86,7 @@ class InteractiveRun:
             self.paused = not self.paused
             log.info("%s at step %d", "paused" if self.paused else "resumed", self.sim.step_count)
         elif key == "n" and self.paused:
-            self.sim.advance(self.batch)
+            self.advance(self.batch)
             log.info("stepped to step %d", self.sim.step_count)
         elif key in (ui.UP, ui.DOWN):
             factor = 1.1 if key == ui.UP else 1 / 1.1
@@ -107,30 +122,48 @@ class InteractiveRun:
         log.info("screenshot %s", path)
         return path
 
-    def run(self) -> dict:
-        """The window loop; the batch runs' guards (guards.check_state) after every batch. A
-        diverged state closes the window without a last screenshot (its fields are not finite)."""
-        from .guards import check_state, scene_driving
+    def run(self, params: dict | None = None) -> dict:
+        """The window loop (runner._Loop.run: the same guards, rows and summaries, and the same
+        ways out); returns the summary. params: what params.json records (default the scene's)."""
+        try:
+            return super().run(self.scene.params if params is None else params)
+        finally:
+            destroy_window(self.window)
+            self.sim.close()
 
+    def open_outputs(self, resume_step: int | None = None, vmax: float | None = None) -> None:
+        """No frames, particle or ParaView files (see the module docstring)."""
+
+    def steps(self) -> None:
+        """Batches until the window closes or max_steps is reached; then a last row and a
+        screenshot (a diverged state raises before: its fields are not finite)."""
         log.info(KEYS_HELP)
-        diverged = ""
-        while self.window.running and self.sim.step_count < self.max_steps:
+        while self.window.running and self.sim.step_count < self.total:
             for event in self.window.get_events(self.ti.ui.PRESS):
                 self.handle(event.key)
             if not self.paused:
-                self.sim.advance(min(self.batch, self.max_steps - self.sim.step_count))
-                try:
-                    check_state(self.sim, self.scene.max_mach, scene_driving(self.scene))
-                except DivergenceError as exc:
-                    diverged = str(exc)
-                    break
+                self.advance(min(self.batch, self.total - self.sim.step_count))
             rgb = self.frame()
             # GGUI images are indexed (x, y) with y up; the frame is (row, column) with row 0 on top
             self.image.from_numpy(np.ascontiguousarray(rgb[::-1].transpose(1, 0, 2)).astype(np.float32) / 255.0)
             self.canvas.set_image(self.image)
             self.window.show()
-        if not diverged:
-            self.save_screenshot()
-        destroy_window(self.window)
-        self.sim.close()
-        return {"steps": self.sim.step_count, "screenshots": [str(p) for p in self.screenshots], "diverged": diverged}
+        if self.rundir.last_row_step != self.sim.step_count:
+            self.record()
+        self.save_screenshot()
+
+    def advance(self, steps: int) -> None:
+        """``steps`` steps, then the batch runs' guards (guards.check_state) and, once the step
+        count has passed a multiple of ``output_every`` since the last row, a row and a summary."""
+        t0 = time.perf_counter()
+        self.sim.advance(steps)
+        runtime_sync()
+        if self.compiled:  # the first batch compiles the kernels: kept out of mlups, as in batch runs
+            self.loop_seconds += time.perf_counter() - t0
+            self.timed_steps += steps
+        self.compiled = True
+        check_state(self.sim, self.scene.max_mach, self.driving)
+        every, last = self.scene.output_every, self.rundir.last_row_step
+        if last is None or self.sim.step_count // every > last // every:
+            self.record()
+            self.write_summary("running")

@@ -4,6 +4,7 @@ Each action waits for what it causes (a line on the window's stderr, a file), wi
 never for a fixed time; Xvfb picks a free display itself (-displayfd). Skipped where Xvfb,
 xdotool or Vulkan are missing (.ci/run installs them on Debian)."""
 
+import json
 import os
 import queue
 import re
@@ -16,6 +17,7 @@ from pathlib import Path
 
 import pytest
 
+from taichi_lbmdem.output import read_timeseries
 from taichi_lbmdem.runtime import worker_env
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -133,6 +135,11 @@ def test_gui_keys_pause_step_pressure_screenshot_quit(tmp_path, display):
     shots = sorted(gui.out.glob("screenshot_*.png"))
     assert len(shots) == 3  # two from the p key, one at exit
     assert shots[0].stat().st_size > 1000
+    # the run directory of a batch run (it used to hold the screenshots only)
+    summary = assert_run_directory(gui.out, "ok")
+    rows = read_timeseries(gui.out / "timeseries.csv")
+    assert rows and min(rows) == 0 and max(rows) == summary["steps"] > paused
+    assert all(b - a >= 10 for a, b in zip(sorted(rows), sorted(rows)[1:]))  # output_every=10: at most one a batch
 
 
 @pytest.mark.slow
@@ -175,3 +182,17 @@ def test_gui_stops_a_diverging_run_with_the_guard_message(tmp_path, display):
     err = "\n".join(gui.lines)
     assert "Mach" in err or "density" in err or "NaN" in err, err
     assert not list(gui.out.glob("screenshot_*.png"))
+    summary = assert_run_directory(gui.out, "diverged")
+    assert summary["message"].startswith("diverged at step")
+
+
+def assert_run_directory(out: Path, status: str) -> dict:
+    """params.json, timeseries.csv and summary.json as a batch run writes them, the summary ended
+    in ``status``; returns the summary."""
+    params = json.loads((out / "params.json").read_text())
+    assert params["scene"] == "poiseuille" and params["params"]["output_every"] == 10
+    assert "--gui" in params["provenance"]["command"]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == status and summary["scene"] == "poiseuille"
+    assert not (out / "running.pid").exists()
+    return summary
