@@ -8,6 +8,11 @@ a file whose writer is still open, or was killed, is refused to a reader without
 A frame is written in two steps, its data first and ``step`` last, each followed by a flush: a
 reader that sees a frame's step sees its data.
 
+A full disk: HDF5 (h5py 3.16, HDF5 2.0) does not survive a failed write (the file then cannot be
+closed, and the process crashes when it is freed), so each write first checks that the folder
+has room for it and a margin, and raises ENOSPC itself (the run ends ``failed``, "disk full",
+with a store readable up to its last frame).
+
 At the end of the run (``ok``, ``diverged``, ``interrupted`` or ``failed``), :meth:`Recorder.close`
 exports the store to ``frames.npz`` / ``particles.npz``, the files earlier versions rewrote at
 every frame, for scripts that read them with ``np.load``. Why HDF5 (h5py) rather than zarr, and
@@ -16,7 +21,10 @@ the cost per frame before and after: benchmarks/frame_store.py (README, "Outputs
 
 from __future__ import annotations
 
+import errno
 import os
+import re
+import shutil
 import zipfile
 from pathlib import Path
 
@@ -35,6 +43,31 @@ CHUNK_FRAMES = 1024
 UNWRITTEN_STEP = -1
 #: Bytes of one block streamed into the npz export.
 EXPORT_BLOCK_BYTES = 1 << 24
+#: Room left free beyond a write's own bytes (HDF5's metadata), bytes.
+SPACE_MARGIN = 1 << 20
+
+
+def free_bytes(folder: Path) -> int:
+    """Bytes free for this process in ``folder``'s file system."""
+    return shutil.disk_usage(folder).free
+
+
+def check_room(path: Path, arrays) -> None:
+    """Raise ENOSPC unless ``path``'s folder has room for ``arrays`` (each at least a whole new
+    chunk) and SPACE_MARGIN: HDF5 must never meet a full disk."""
+    need = SPACE_MARGIN + sum(max(np.asarray(a).nbytes, CHUNK_BYTES) for a in arrays)
+    free = free_bytes(path.parent)
+    if free < need:
+        raise OSError(errno.ENOSPC, f"No space left on device ({free} bytes free, a frame needs {need})", str(path))
+
+
+def _os_error(exc: Exception, path: Path) -> OSError:
+    """An h5py error (a RuntimeError or OSError whose message names the errno) as an OSError."""
+    found = re.search(r"errno = (\d+)", str(exc))
+    if found is None:
+        return exc if isinstance(exc, OSError) else OSError(f"{path}: {exc}")
+    code = int(found.group(1))
+    return OSError(code, os.strerror(code), str(path))
 
 
 def _chunk(frame_shape: tuple[int, ...], dtype: np.dtype) -> tuple[int, ...]:
@@ -45,8 +78,8 @@ def _chunk(frame_shape: tuple[int, ...], dtype: np.dtype) -> tuple[int, ...]:
 class FrameStore:
     """One open store, appended to frame by frame. Made by :meth:`create`."""
 
-    def __init__(self, file: h5py.File, names: list[str], count: int):
-        self.file, self.names, self.count = file, names, count
+    def __init__(self, file: h5py.File, path: Path, names: list[str], count: int):
+        self.file, self.path, self.names, self.count = file, path, names, count
 
     @classmethod
     def create(cls, path: str | os.PathLike, static: dict[str, np.ndarray],
@@ -59,6 +92,7 @@ class FrameStore:
         if "step" not in frames:
             raise ValueError("frames must include 'step'")
         tmp = path.with_name(path.stem + ".tmp" + path.suffix)
+        check_room(path, [*static.values(), *frames.values()])
         file = None
         try:
             file = h5py.File(tmp, "w", libver="latest")
@@ -73,24 +107,30 @@ class FrameStore:
             file.flush()
             file.swmr_mode = True  # no dataset or attribute can be added from here on
             os.replace(tmp, path)
-        except BaseException:
+        except BaseException as exc:
             if file is not None:
                 file.close()
             tmp.unlink(missing_ok=True)
+            if isinstance(exc, (OSError, RuntimeError)):
+                raise _os_error(exc, path) from exc
             raise
         names = [name for name in frames if name != "step"] + ["step"]
-        return cls(file, names, len(frames["step"]))
+        return cls(file, path, names, len(frames["step"]))
 
     def append(self, frame: dict[str, np.ndarray]) -> None:
         """One frame (a value for each per-frame name): its data, a flush, then its step."""
+        check_room(self.path, frame.values())
         k = self.count
-        for name in self.names:
-            if name == "step":
-                self.file.flush()
-            dataset = self.file[name]
-            dataset.resize(k + 1, axis=0)
-            dataset[k] = frame[name]
-        self.file.flush()
+        try:
+            for name in self.names:
+                if name == "step":
+                    self.file.flush()
+                dataset = self.file[name]
+                dataset.resize(k + 1, axis=0)
+                dataset[k] = frame[name]
+            self.file.flush()
+        except (OSError, RuntimeError) as exc:
+            raise _os_error(exc, self.path) from exc
         self.count = k + 1
 
     def close(self) -> None:

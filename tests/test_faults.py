@@ -12,7 +12,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from taichi_lbmdem.cli import main
@@ -171,20 +170,26 @@ def test_ctrl_c_during_taichi_init(tmp_path, capsys, monkeypatch):
 
 
 def test_full_disk_one_line_no_temporary_files(tmp_path, capsys, monkeypatch):
-    """np.savez (particles.npz, frames.npz) fails with ENOSPC at its 4th call, after writing part
-    of its temporary file: one line naming the folder and the space needed, exit 1, status failed,
-    no *.tmp left, the MP4 finished. Used to be an OSError traceback with *.tmp files left."""
-    original = np.savez
+    """The disk is full from the frame store's 4th write on (taichi_lbmdem.store checks the room
+    before each write, as HDF5 must never meet a full disk), and the npz export at the end then
+    fails after writing part of its temporary file: one line naming the folder and the space
+    needed, exit 1, status failed, no *.tmp left, the MP4 finished, frames.h5 readable with the
+    frames written before. Used to be an OSError traceback with *.tmp files left."""
+    from taichi_lbmdem import store
+
+    original = store.free_bytes
     calls = {"n": 0}
 
-    def savez_on_a_full_disk(file, *args, **kwargs):
+    def free_until_the_4th_write(folder):
         calls["n"] += 1
-        if calls["n"] >= 4:
-            Path(file).write_bytes(b"half a file")
-            raise OSError(errno.ENOSPC, "No space left on device", str(file))
-        return original(file, *args, **kwargs)
+        return 0 if calls["n"] >= 4 else original(folder)
 
-    monkeypatch.setattr(np, "savez", savez_on_a_full_disk)
+    def export_on_a_full_disk(file, arrays):
+        Path(file).write_bytes(b"half a file")
+        raise OSError(errno.ENOSPC, "No space left on device", str(file))
+
+    monkeypatch.setattr(store, "free_bytes", free_until_the_4th_write)
+    monkeypatch.setattr(store, "write_npz", export_on_a_full_disk)
     out = tmp_path / "run"
     code = main([CHANNEL, "--out", str(out), "--quiet", "--fp", str(FP), "--steps", "200"])
     err = [line for line in capsys.readouterr().err.splitlines() if line]
@@ -194,3 +199,4 @@ def test_full_disk_one_line_no_temporary_files(tmp_path, capsys, monkeypatch):
     assert s["status"] == "failed" and s["message"].startswith("disk full")
     assert not list(out.glob("*.tmp*")), list(out.iterdir())
     assert_finished_mp4(out / "animation.mp4")
+    assert store.read_store(out / "frames.h5")["step"].tolist() == [0, 20, 40]  # the 4th frame found no room
