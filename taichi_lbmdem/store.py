@@ -80,6 +80,7 @@ class FrameStore:
 
     def __init__(self, file: h5py.File, path: Path, names: list[str], count: int):
         self.file, self.path, self.names, self.count = file, path, names, count
+        self.datasets = [file[name] for name in names]
 
     @classmethod
     def create(cls, path: str | os.PathLike, static: dict[str, np.ndarray],
@@ -122,10 +123,9 @@ class FrameStore:
         check_room(self.path, frame.values())
         k = self.count
         try:
-            for name in self.names:
+            for name, dataset in zip(self.names, self.datasets):
                 if name == "step":
                     self.file.flush()
-                dataset = self.file[name]
                 dataset.resize(k + 1, axis=0)
                 dataset[k] = frame[name]
             self.file.flush()

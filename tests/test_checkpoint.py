@@ -1,5 +1,6 @@
 """Checkpoints and --resume: a run killed with SIGKILL and resumed from its newest checkpoint
-writes the same timeseries.csv and particles.npz, bit for bit, as the run never stopped, and
+writes the same timeseries.csv, particles.npz and frames.npz (and the same arrays in the stores
+particles.h5 and frames.h5), bit for bit, as the run never stopped, and
 summary.json the same apart from wall times; resuming with a changed scene file or parameters
 is refused in one line.
 
@@ -22,6 +23,7 @@ import pytest
 
 from taichi_lbmdem import checkpoint
 from taichi_lbmdem.runtime import FAST_COMPILE_VARIABLE, worker_env
+from taichi_lbmdem.store import read_store
 
 from .conftest import FP
 from .test_cli import one_error_line, run_cli
@@ -82,7 +84,11 @@ def assert_same_run(reference: Path, victim: Path) -> None:
         for key in a.files:
             assert a[key].dtype == b[key].dtype and np.array_equal(a[key], b[key]), key
     with np.load(reference / "frames.npz") as a, np.load(victim / "frames.npz") as b:
+        assert sorted(a.files) == sorted(b.files) and "density" in a.files
         assert all(np.array_equal(a[k], b[k]) for k in a.files)
+    for name in ("particles.h5", "frames.h5"):  # the live stores: cut back to the checkpoint, appended to
+        a, b = read_store(reference / name), read_store(victim / name)
+        assert sorted(a) == sorted(b) and all(np.array_equal(a[k], b[k]) for k in a), name
     timing = {"wall_seconds", "mlups"}
     a, b = summary(reference), summary(victim)
     assert {k: v for k, v in a.items() if k not in timing} == {k: v for k, v in b.items() if k not in timing}
