@@ -84,7 +84,7 @@ class Scene:
         max_mach: stop the run when max |u| / c_s exceeds this (compressibility error grows as Ma^2).
         time_step: physical seconds per lattice step, for the ``time`` column (1.0: lattice time).
 
-    Attributes set after construction: ``frame_every`` (steps between frames of frames.npz and
+    Attributes set after construction: ``frame_every`` (steps between frames of frames.h5 and
     animation.mp4; 0, the default, records none), ``frame_field`` ("vy" or "speed"),
     ``frame_crop`` ((x0, x1, y0, y1), half-open), ``video`` (False: no MP4) and ``derived`` (a
     dict of what the scene derives from its Params, e.g. its lattice values at a scale and its
@@ -134,7 +134,7 @@ class Scene:
         self.kept: dict[str, dict | list | np.ndarray] = {}
         self.params: dict = {}
         self.particles: ParticleSpec | None = None
-        self.frame_every = 0  # steps between saved velocity frames (frames.npz) and MP4 frames; 0: none
+        self.frame_every = 0  # steps between saved velocity frames (frames.h5) and MP4 frames; 0: none
         self.frame_field = "vy"  # background of the frames: "vy" (vertical velocity) or "speed"
         self.frame_crop: tuple | None = None  # (x0, x1, y0, y1) window of the frames, half-open; None: all
         self.video = True  # write animation.mp4 (the CLI's --no-video turns it off)

@@ -5,6 +5,8 @@ appended in O(1)), and static ones. It is written in HDF5's single-writer / mult
 (SWMR) mode, so that it can be read while the run appends to it, and a killed run leaves it
 readable. Readers open it with ``h5py.File(path, "r", swmr=True)`` (:func:`read_store` does):
 a file whose writer is still open, or was killed, is refused to a reader without ``swmr=True``.
+File locks are best effort (``locking="best-effort"``): a file system without them (some network
+file systems, where a sweep's runs may write) does not stop the run.
 A frame is written in two steps, its data first and ``step`` last, each followed by a flush: a
 reader that sees a frame's step sees its data.
 
@@ -96,7 +98,7 @@ class FrameStore:
         check_room(path, [*static.values(), *frames.values()])
         file = None
         try:
-            file = h5py.File(tmp, "w", libver="latest")
+            file = h5py.File(tmp, "w", libver="latest", locking="best-effort")
             for name, value in static.items():
                 file.create_dataset(name, data=np.asarray(value))
             for name, value in frames.items():
@@ -141,7 +143,7 @@ class FrameStore:
 def read_store(path: str | os.PathLike) -> dict[str, np.ndarray]:
     """All arrays of a store, also one that a run is still writing: its frames up to the last
     whose step was written."""
-    with h5py.File(path, "r", swmr=True) as file:
+    with h5py.File(path, "r", swmr=True, locking="best-effort") as file:
         names, count = _frames_written(file)
         arrays = {name: file[name][()] for name in file if name not in names}
         arrays.update({name: file[name][:count] for name in names})
@@ -188,7 +190,7 @@ def write_npz(path: str | os.PathLike, arrays: dict) -> None:
 
 def export_npz(store_path: str | os.PathLike, npz_path: str | os.PathLike) -> None:
     """The store's arrays (in the order it holds them) into an npz, written atomically."""
-    with h5py.File(store_path, "r", swmr=True) as file:
+    with h5py.File(store_path, "r", swmr=True, locking="best-effort") as file:
         names, count = _frames_written(file)
         arrays = {name: file[name][()] for name in file if name not in names}
         arrays.update({name: file[name][:count] if count < file[name].shape[0] else file[name] for name in names})

@@ -27,10 +27,12 @@ def fields(k: int, nx: int = 12, ny: int = 8) -> tuple[np.ndarray, np.ndarray]:
 
 def test_appending_frame_1000_costs_what_frame_1_did(tmp_path):
     """Complexity (issue #16): frames.npz used to be rewritten whole at every frame, so frame k
-    cost O(k) (200 frames of 350 x 100: 13 s, frame 200 alone 116 ms). Here the median time of
-    appends 990-999 must stay under 2x that of appends 1-10 (append 0 creates the store); about
-    1.0x measured (benchmarks/frame_store.py). On this 40 x 20 window the old rewrite took ~10x
-    at frame 1,000."""
+    cost O(k) (200 frames of 350 x 100: 13 s, frame 200 alone 116 ms). Here the time of appends
+    990-999 must stay under 2x that of appends 1-10 (append 0 creates the store), each the best
+    of its ten: on a loaded machine a sub-millisecond append is often preempted, and the best of
+    ten is the estimate of its own cost that such delays leave alone (a quadratic writer's best
+    grows with k as its mean does). Measured on this 40 x 20 window: 0.6-1.0x, and 75x for the
+    old rewrite (benchmarks/frame_store.py's npz_rewrite)."""
     recorder = FieldRecorder(tmp_path, np.zeros((40, 20), bool))
     velocity, density = fields(1, 40, 20)
     seconds = []
@@ -40,7 +42,7 @@ def test_appending_frame_1000_costs_what_frame_1_did(tmp_path):
         recorder.add(k, v, density=density)
         seconds.append(time.perf_counter() - t0)
     recorder.close(export=False)
-    first, last = np.median(seconds[1:11]), np.median(seconds[990:1000])
+    first, last = min(seconds[1:11]), min(seconds[990:1000])
     assert last < 2 * first, f"append 990-999: {last * 1e3:.3f} ms, 1-10: {first * 1e3:.3f} ms"
     stored = read_store(tmp_path / "frames.h5")
     assert stored["step"].tolist() == list(range(1000))
