@@ -12,8 +12,10 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
+from taichi_lbmdem import store
 from taichi_lbmdem.cli import main
 from taichi_lbmdem.runtime import worker_env
 
@@ -78,6 +80,9 @@ def test_sigterm_and_sighup_end_in_interrupted(tmp_path, sig, code):
     assert_finished_mp4(out / "animation.mp4")
     assert not list(out.glob("*.tmp*"))
     assert len(lines) == 1 and "interrupted" in lines[0], lines
+    with np.load(out / "frames.npz") as exported:  # the store's export, written on the way out too
+        assert exported["step"].tolist() == store.read_store(out / "frames.h5")["step"].tolist()
+        assert len(exported["step"]) >= 3 and exported["density"].shape[0] == len(exported["step"])
 
 
 def test_two_ctrl_c_20_ms_apart(tmp_path):
@@ -175,8 +180,6 @@ def test_full_disk_one_line_no_temporary_files(tmp_path, capsys, monkeypatch):
     fails after writing part of its temporary file: one line naming the folder and the space
     needed, exit 1, status failed, no *.tmp left, the MP4 finished, frames.h5 readable with the
     frames written before. Used to be an OSError traceback with *.tmp files left."""
-    from taichi_lbmdem import store
-
     original = store.free_bytes
     calls = {"n": 0}
 
