@@ -80,6 +80,7 @@ class FieldRecorder:
         self.recorder = Recorder(run_dir, FRAMES_STEM, static)
         self.path = self.recorder.npz_path
         self.saved: FieldFrames | None = None  # the frames a resumed recorder continues
+        self.density: bool | None = None  # whether the frames hold the density (None: no frame yet)
 
     @classmethod
     def resume(cls, run_dir: str | os.PathLike, upto: int | None = None) -> FieldRecorder:
@@ -96,19 +97,25 @@ class FieldRecorder:
         recorder.saved = FieldFrames(step=kept["step"], time=kept["time"], velocity=kept["velocity"],
                                      solid=frames.solid, origin=frames.origin, grid=frames.grid,
                                      density=kept.get("density"))
+        recorder.density = "density" in kept if len(kept["step"]) else None
         return recorder
 
     def add(self, step: int, velocity: np.ndarray, time: float | None = None,
             density: np.ndarray | None = None) -> None:
         """Append the (nx, ny, 2) velocity at ``step`` (``time`` defaults to the step: dt = 1)
-        and, if given, the (nx, ny) density (every frame of a recorder has one, or none does); a
-        repeated step is ignored."""
+        and, if given, the (nx, ny) density; a repeated step is ignored. The first frame decides
+        whether the frames hold the density: a resumed recorder whose frames have none (those of
+        an earlier version) leaves it out."""
         velocity = np.asarray(velocity)
         if velocity.shape != (*self.grid, 2):
             raise ValueError(f"velocity has shape {velocity.shape}, expected {(*self.grid, 2)}")
         frame = {"step": np.int64(step), "time": np.float64(step if time is None else time),
                  "velocity": velocity[self.window].astype(np.float32)}
-        if density is not None:
+        if self.density is None:
+            self.density = density is not None
+        if self.density:
+            if density is None:
+                raise ValueError("density: this recorder's frames hold the density; give it")
             density = np.asarray(density)
             if density.shape != self.grid:
                 raise ValueError(f"density has shape {density.shape}, expected {self.grid}")

@@ -64,7 +64,12 @@ class InteractiveRun(_Loop):
         except Exception as exc:  # noqa: BLE001 (GGUI raises plain RuntimeErrors without a display or Vulkan)
             sim.close()
             raise ConfigError(f"--gui needs a display with Vulkan ({exc}); run without --gui") from None
-        rundir = RunDirectory(out, [name for name, _ in scene.diagnostics])
+        try:
+            rundir = RunDirectory(out, [name for name, _ in scene.diagnostics])
+        except BaseException:
+            destroy_window(self.window)
+            sim.close()
+            raise
         super().__init__(scene, sim, rundir, int(max_steps), time.perf_counter(), quiet=True, vtk_every=0,
                          provenance=provenance, command=command)
         self.out = rundir.path

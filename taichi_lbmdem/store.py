@@ -122,6 +122,8 @@ class FrameStore:
 
     def append(self, frame: dict[str, np.ndarray]) -> None:
         """One frame (a value for each per-frame name): its data, a flush, then its step."""
+        if sorted(frame) != sorted(self.names):
+            raise ValueError(f"{self.path}: a frame has {sorted(frame)}, the store {sorted(self.names)}")
         check_room(self.path, frame.values())
         k = self.count
         try:

@@ -198,3 +198,31 @@ def test_resume_refuses_changes_then_extends_a_finished_run(tmp_path, capsys):
         old.unlink()
     code, err = run_cli(["--resume", str(out)], capsys)
     assert code == 2 and "no readable checkpoint" in one_error_line(err)
+
+
+def test_density_frames_are_the_simulations_density(tmp_path):
+    """The run's frames (runner.FrameOutput) record the density beside the velocity on the same
+    window, float32: equal to Simulation.density() rounded to float32, in a lid-driven box where
+    the density varies (the lid's pressure field). The box of the test above, whose compiled
+    kernels it reuses (cold alone it spends ~15 s compiling them)."""
+    from taichi_lbmdem.figures import load_frames
+    from taichi_lbmdem.loader import build_scene
+    from taichi_lbmdem.output import RunDirectory
+    from taichi_lbmdem.runner import FrameOutput
+    from taichi_lbmdem.simulation import Simulation
+
+    scene, _ = build_scene(str(CLOSED_BOX), ["steps=100", "output_every=50"])
+    scene.frame_every, scene.frame_crop, scene.video = 50, (3, 30, 5, 31), False
+    rundir = RunDirectory(tmp_path, [])
+    with Simulation(scene) as sim:
+        output = FrameOutput(scene, sim, tmp_path, rundir)
+        sim.advance(50)
+        output.add()
+        density, velocity = sim.density()[3:30, 5:31], sim.velocity()[3:30, 5:31]
+        output.fields.close()
+    rundir.close()
+    frames = load_frames(tmp_path)
+    assert frames.step.tolist() == [50] and frames.density.shape == (1, 27, 26)
+    assert np.ptp(density) > 1e-5  # a field that a wrong window or a constant would not match
+    np.testing.assert_array_equal(frames.density[0], density.astype(np.float32))
+    np.testing.assert_array_equal(frames.velocity[0], velocity.astype(np.float32))

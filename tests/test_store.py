@@ -1,21 +1,19 @@
 """The appendable frame stores, frames.h5 and particles.h5 (taichi_lbmdem.store): a frame costs
 the same at frame 1,000 as at frame 1, a second process reads the store while it is written, the
 npz export holds the store's arrays, a resumed store holds exactly the frames of an uninterrupted
-one, the density frames are the Simulation's density, and run directories of earlier versions
-(frames.npz only, without density) still load."""
+one, and run directories of earlier versions (frames.npz only, without density) still load. (That
+the density frames are the Simulation's density: tests/test_checkpoint.py, beside the closed-box
+run whose kernels it reuses.)"""
 
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 from taichi_lbmdem.figures import FieldRecorder, load_frames, load_particle_frames
-from taichi_lbmdem.output import FRAME_KEYS, ParticleRecorder, RunDirectory
+from taichi_lbmdem.output import FRAME_KEYS, ParticleRecorder
 from taichi_lbmdem.store import read_store
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def fields(k: int, nx: int = 12, ny: int = 8) -> tuple[np.ndarray, np.ndarray]:
@@ -138,40 +136,16 @@ def test_a_resumed_store_holds_the_frames_of_an_uninterrupted_one(tmp_path):
 
 def test_run_directories_of_earlier_versions_load_and_resume(tmp_path):
     """frames.npz as earlier versions wrote it (no density, no store): load_frames reads it with
-    density None, and a resumed recorder continues it into frames.h5."""
+    density None, and a resumed recorder continues it into frames.h5, without density (a frame
+    store keeps the arrays its first frames had)."""
     velocity = np.stack([fields(k)[0] for k in range(3)]).astype(np.float32)
     np.savez(tmp_path / "frames.npz", step=np.array([0, 10, 20]), time=np.array([0.0, 1.0, 2.0]), velocity=velocity,
              solid=np.zeros((12, 8), bool), origin=np.array([0, 0]), grid=np.array([12, 8]))
     frames = load_frames(tmp_path)
     assert frames.density is None and frames.step.tolist() == [0, 10, 20]
     recorder = FieldRecorder.resume(tmp_path, 10)
-    recorder.add(20, velocity[2])
+    recorder.add(20, velocity[2], density=np.ones((12, 8)))
     recorder.close()
-    assert read_store(tmp_path / "frames.h5")["step"].tolist() == [0, 10, 20]
+    stored = read_store(tmp_path / "frames.h5")
+    assert stored["step"].tolist() == [0, 10, 20] and "density" not in stored
     np.testing.assert_array_equal(load_frames(tmp_path).velocity, velocity)
-
-
-def test_density_frames_are_the_simulations_density(tmp_path):
-    """The run's frames (runner.FrameOutput) record the density beside the velocity on the same
-    window, float32: equal to Simulation.density() rounded to float32, in a lid-driven box where
-    the density varies (the lid's pressure field). The box of tests/scenes/closed_box.py, whose
-    compiled kernels the suite's other closed-box tests share."""
-    from taichi_lbmdem.loader import build_scene
-    from taichi_lbmdem.runner import FrameOutput
-    from taichi_lbmdem.simulation import Simulation
-
-    scene, _ = build_scene(str(ROOT / "tests" / "scenes" / "closed_box.py"), ["steps=100", "output_every=50"])
-    scene.frame_every, scene.frame_crop, scene.video = 50, (3, 30, 5, 31), False
-    rundir = RunDirectory(tmp_path, [])
-    with Simulation(scene) as sim:
-        output = FrameOutput(scene, sim, tmp_path, rundir)
-        sim.advance(50)
-        output.add()
-        density, velocity = sim.density()[3:30, 5:31], sim.velocity()[3:30, 5:31]
-        output.fields.close()
-    rundir.close()
-    frames = load_frames(tmp_path)
-    assert frames.step.tolist() == [50] and frames.density.shape == (1, 27, 26)
-    assert np.ptp(density) > 1e-5  # a field that a wrong window or a constant would not match
-    np.testing.assert_array_equal(frames.density[0], density.astype(np.float32))
-    np.testing.assert_array_equal(frames.velocity[0], velocity.astype(np.float32))
