@@ -17,6 +17,7 @@ import pytest
 
 from taichi_lbmdem import store
 from taichi_lbmdem.cli import main
+from taichi_lbmdem.figures import load_frames
 from taichi_lbmdem.runtime import worker_env
 
 from .conftest import FP
@@ -72,6 +73,8 @@ def test_sigterm_and_sighup_end_in_interrupted(tmp_path, sig, code):
     out = tmp_path / "run"
     proc = start(out)
     wait_for(running_with_frames(out), proc, what="the first rows and frames")
+    live = load_frames(out)  # frames.h5 read while the run appends to it
+    assert len(live.step) >= 1 and live.density.shape == (len(live.step), 24, 13)
     proc.send_signal(sig)
     returncode, lines = finish(proc)
     assert returncode == code, lines
@@ -82,6 +85,7 @@ def test_sigterm_and_sighup_end_in_interrupted(tmp_path, sig, code):
     assert len(lines) == 1 and "interrupted" in lines[0], lines
     with np.load(out / "frames.npz") as exported:  # the store's export, written on the way out too
         assert exported["step"].tolist() == store.read_store(out / "frames.h5")["step"].tolist()
+        assert exported["step"][:len(live.step)].tolist() == live.step.tolist()
         assert len(exported["step"]) >= 3 and exported["density"].shape[0] == len(exported["step"])
 
 
