@@ -11,7 +11,9 @@ GGUI's canvas, so a display with Vulkan is needed (under Xvfb, the software driv
 The run directory is a batch run's (runner.py): params.json, timeseries.csv (a row after the
 batch that reaches each multiple of ``output_every``, and one at the end) and summary.json,
 ending in ``ok``, ``diverged``, ``interrupted`` or ``failed``; besides them only the screenshots,
-no frames or particle files (discs added with the mouse change the particle count).
+no frames or particle files (discs added with the mouse change the particle count). A scene
+diagnostic that fails on the window's simulation (written for the scene's discs, it meets the
+spare slots' longer arrays) is ``nan`` in the rows, named once in a warning.
 """
 
 from __future__ import annotations
@@ -77,6 +79,7 @@ class InteractiveRun(_Loop):
         self.image = ti.Vector.field(3, ti.f32, shape=(width, height))
         self.paused = False
         self.compiled = False
+        self.unavailable: dict[str, str] = {}  # diagnostics that failed here: name -> the error
         self.screenshots: list[Path] = []
 
     def frame(self) -> np.ndarray:
@@ -156,6 +159,25 @@ class InteractiveRun(_Loop):
         if self.rundir.last_row_step != self.sim.step_count:
             self.record()
         self.save_screenshot()
+
+    def record(self) -> None:
+        failed = len(self.unavailable)
+        super().record()
+        if len(self.unavailable) > failed:
+            new = list(self.unavailable)[failed:]
+            log.warning("diagnostics %s are nan in the window's rows (%s: %s)", ", ".join(new), new[0],
+                        self.unavailable[new[0]])
+
+    def diagnostic(self, name: str, fn) -> float:
+        """The scene's diagnostic, or nan where it fails on the window's simulation (see the
+        module docstring)."""
+        if name in self.unavailable:
+            return float("nan")
+        try:
+            return super().diagnostic(name, fn)
+        except Exception as exc:  # noqa: BLE001 (named in a warning, the column is nan)
+            self.unavailable[name] = f"{type(exc).__name__}: {exc}"
+            return float("nan")
 
     def advance(self, steps: int) -> None:
         """``steps`` steps, then the batch runs' guards (guards.check_state) and, once the step

@@ -269,9 +269,13 @@ class _Loop:
                "kinetic_energy": sim.kinetic_energy(), "max_speed": sim.max_speed(),
                "mass_drift": (mass - self.mass0) / self.mass0}
         for name, fn in self.scene.diagnostics:
-            row[name] = float(fn(sim))
+            row[name] = self.diagnostic(name, fn)
         self.rundir.append_row(row)
         self.row = row
+
+    def diagnostic(self, name: str, fn) -> float:
+        """The value of the scene's diagnostic ``name`` now."""
+        return float(fn(self.sim))
 
     def write_summary(self, status: str, final: bool = False, **extra) -> None:
         mlups = self.timed_steps * self.sim.nx * self.sim.ny / self.loop_seconds / 1e6 if self.loop_seconds > 0 else 0.0

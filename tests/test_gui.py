@@ -136,7 +136,7 @@ def test_gui_keys_pause_step_pressure_screenshot_quit(tmp_path, display):
     assert len(shots) == 3  # two from the p key, one at exit
     assert shots[0].stat().st_size > 1000
     # the run directory of a batch run (it used to hold the screenshots only)
-    summary = assert_run_directory(gui.out, "ok")
+    summary = assert_run_directory(gui.out, "ok", "poiseuille")
     rows = read_timeseries(gui.out / "timeseries.csv")
     assert rows and min(rows) == 0 and max(rows) == summary["steps"] > paused
     assert all(b - a >= 10 for a, b in zip(sorted(rows), sorted(rows)[1:]))  # output_every=10: at most one a batch
@@ -170,6 +170,11 @@ def test_gui_click_adds_a_disc_where_clicked(tmp_path, display):
     gui.xdotool("key", "Escape")
     assert gui.finish() == 0, "\n".join(gui.lines)
     assert len(re.findall("added disc", "\n".join(gui.lines))) == 1
+    # the scene's diagnostics read the discs' fields, which the spare slots make longer than its
+    # own arrays: nan columns, named once, and the run still ends ok
+    assert_run_directory(gui.out, "ok", "sediment")
+    warnings = [line for line in gui.lines if "nan in the window's rows" in line]
+    assert len(warnings) == 1 and "bed_height" in warnings[0], warnings
 
 
 def test_gui_stops_a_diverging_run_with_the_guard_message(tmp_path, display):
@@ -182,17 +187,18 @@ def test_gui_stops_a_diverging_run_with_the_guard_message(tmp_path, display):
     err = "\n".join(gui.lines)
     assert "Mach" in err or "density" in err or "NaN" in err, err
     assert not list(gui.out.glob("screenshot_*.png"))
-    summary = assert_run_directory(gui.out, "diverged")
+    summary = assert_run_directory(gui.out, "diverged", "poiseuille")
     assert summary["message"].startswith("diverged at step")
 
 
-def assert_run_directory(out: Path, status: str) -> dict:
+def assert_run_directory(out: Path, status: str, scene: str) -> dict:
     """params.json, timeseries.csv and summary.json as a batch run writes them, the summary ended
     in ``status``; returns the summary."""
     params = json.loads((out / "params.json").read_text())
-    assert params["scene"] == "poiseuille" and params["params"]["output_every"] == 10
+    assert params["scene"] == scene and params["params"]["output_every"] == 10
     assert "--gui" in params["provenance"]["command"]
+    assert read_timeseries(out / "timeseries.csv")
     summary = json.loads((out / "summary.json").read_text())
-    assert summary["status"] == status and summary["scene"] == "poiseuille"
+    assert summary["status"] == status and summary["scene"] == scene
     assert not (out / "running.pid").exists()
     return summary
