@@ -1,5 +1,6 @@
 """Checkpoints and --resume: a run killed with SIGKILL and resumed from its newest checkpoint
-writes the same timeseries.csv and particles.npz, bit for bit, as the run never stopped, and
+writes the same timeseries.csv, particles.npz and frames.npz (and the same arrays in the stores
+particles.h5 and frames.h5), bit for bit, as the run never stopped, and
 summary.json the same apart from wall times; resuming with a changed scene file or parameters
 is refused in one line.
 
@@ -22,6 +23,7 @@ import pytest
 
 from taichi_lbmdem import checkpoint
 from taichi_lbmdem.runtime import FAST_COMPILE_VARIABLE, worker_env
+from taichi_lbmdem.store import read_store
 
 from .conftest import FP
 from .test_cli import one_error_line, run_cli
@@ -82,7 +84,11 @@ def assert_same_run(reference: Path, victim: Path) -> None:
         for key in a.files:
             assert a[key].dtype == b[key].dtype and np.array_equal(a[key], b[key]), key
     with np.load(reference / "frames.npz") as a, np.load(victim / "frames.npz") as b:
+        assert sorted(a.files) == sorted(b.files) and "density" in a.files
         assert all(np.array_equal(a[k], b[k]) for k in a.files)
+    for name in ("particles.h5", "frames.h5"):  # the live stores: cut back to the checkpoint, appended to
+        a, b = read_store(reference / name), read_store(victim / name)
+        assert sorted(a) == sorted(b) and all(np.array_equal(a[k], b[k]) for k in a), name
     timing = {"wall_seconds", "mlups"}
     a, b = summary(reference), summary(victim)
     assert {k: v for k, v in a.items() if k not in timing} == {k: v for k, v in b.items() if k not in timing}
@@ -192,3 +198,31 @@ def test_resume_refuses_changes_then_extends_a_finished_run(tmp_path, capsys):
         old.unlink()
     code, err = run_cli(["--resume", str(out)], capsys)
     assert code == 2 and "no readable checkpoint" in one_error_line(err)
+
+
+def test_density_frames_are_the_simulations_density(tmp_path):
+    """The run's frames (runner.FrameOutput) record the density beside the velocity on the same
+    window, float32: equal to Simulation.density() rounded to float32, in a lid-driven box where
+    the density varies (the lid's pressure field). The box of the test above, whose compiled
+    kernels it reuses (cold alone it spends ~15 s compiling them)."""
+    from taichi_lbmdem.figures import load_frames
+    from taichi_lbmdem.loader import build_scene
+    from taichi_lbmdem.output import RunDirectory
+    from taichi_lbmdem.runner import FrameOutput
+    from taichi_lbmdem.simulation import Simulation
+
+    scene, _ = build_scene(str(CLOSED_BOX), ["steps=100", "output_every=50"])
+    scene.frame_every, scene.frame_crop, scene.video = 50, (3, 30, 5, 31), False
+    rundir = RunDirectory(tmp_path, [])
+    with Simulation(scene) as sim:
+        output = FrameOutput(scene, sim, tmp_path, rundir)
+        sim.advance(50)
+        output.add()
+        density, velocity = sim.density()[3:30, 5:31], sim.velocity()[3:30, 5:31]
+        output.fields.close()
+    rundir.close()
+    frames = load_frames(tmp_path)
+    assert frames.step.tolist() == [50] and frames.density.shape == (1, 27, 26)
+    assert np.ptp(density) > 1e-5  # a field that a wrong window or a constant would not match
+    np.testing.assert_array_equal(frames.density[0], density.astype(np.float32))
+    np.testing.assert_array_equal(frames.velocity[0], velocity.astype(np.float32))
