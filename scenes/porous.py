@@ -73,6 +73,7 @@ from taichi_lbmdem.coupling import SurfaceStressConfig
 from taichi_lbmdem.dem import ContactParams
 from taichi_lbmdem.domain import Domain
 from taichi_lbmdem.errors import ConfigError
+from taichi_lbmdem.pore_geometry import darcy_permeability
 from taichi_lbmdem.scene import Face, Scene, Wall
 from taichi_lbmdem.units import viscosity_from_tau
 
@@ -255,7 +256,7 @@ def build(p: Params) -> Scene:
         return float(count)
 
     def permeability(sim) -> float:
-        return float(nu * sim.velocity()[..., 0].mean() * nx / dp)
+        return darcy_permeability(float(sim.velocity()[..., 0].mean()), nu, nx, dp)
 
     def penetration_max(sim) -> float:
         return float(unwrapped_x(sim).max() - face_x)

@@ -29,6 +29,7 @@ Example (a channel driven by a pressure drop)::
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 from collections.abc import Callable
 
@@ -40,6 +41,8 @@ from .errors import ConfigError
 from .fluid import FluidConfig
 
 __all__ = ["CollisionKind", "CollisionParams", "CouplingKind", "Face", "Scene", "Wall", "WallProfile"]
+
+log = logging.getLogger(__name__)
 
 @dataclasses.dataclass
 class ParticleSpec:
@@ -185,6 +188,37 @@ class Scene:
             fixed_forces=np.broadcast_to(np.asarray(fixed_forces, dtype=bool), (n,)).copy(), save_every=int(save_every),
             coupling=kind,
         )
+
+    # -- geometry --------------------------------------------------------------------
+    def obstacle_from_image(self, path, threshold: float | None = None, invert: bool = False,
+                            origin: str = "upper", clean: bool = True) -> np.ndarray:
+        """Set the obstacle from a segmented PNG or TIFF image, one node per pixel, and return it.
+
+        The image has ny rows and nx columns (else a ConfigError names the sizes to set).
+        Solid: grey level above ``threshold`` (None: Otsu's threshold; colour channels are
+        averaged); ``invert``: solid at or below it instead. ``origin="upper"``: image row 0 is the
+        top of the domain, y = ny - 1 (as the image is shown), so that node (x, y) is pixel
+        (row ny - 1 - y, column x); ``"lower"``: row 0 is y = 0. ``clean``: thin features removed
+        or thickened so that every solid and pore is at least 3 nodes across
+        (:func:`~taichi_lbmdem.pore_geometry.clean_thin_features`); without it a thin solid is
+        refused when the simulation is built. What the cleaning changed is logged and recorded in
+        ``derived["image"]`` (params.json). Needs SciPy: ``pip install taichi_lbmdem[image]``.
+        """
+        from . import pore_geometry
+
+        nx, ny = self.fluid.nx, self.fluid.ny
+        grey = pore_geometry.read_grey(path)
+        mask, level = pore_geometry.image_to_mask(grey, nx, ny, threshold, invert, origin)
+        record = {"path": str(path), "threshold": level, "otsu": threshold is None, "invert": bool(invert),
+                  "origin": origin, "clean": bool(clean)}
+        if clean:
+            mask, report = pore_geometry.clean_thin_features(mask, self.fluid.domain())
+            log.info(report.line())
+            record["cleaning"] = dataclasses.asdict(report)
+        self.fluid.obstacle = mask
+        self.fluid.validate()
+        self.derived["image"] = record
+        return mask
 
     # -- initial state ---------------------------------------------------------------
     def set_initial(self, density: np.ndarray | float = 1.0, velocity: np.ndarray | None = None) -> None:

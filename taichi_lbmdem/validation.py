@@ -29,6 +29,13 @@ def poiseuille_gradient(height: float, u_max: float, nu: float) -> float:
     return 8.0 * nu * u_max / height**2
 
 
+def parallel_channel_permeability(height: float, period: float) -> float:
+    """Darcy permeability of parallel plane channels of width H repeating every P across the flow
+    (plane Poiseuille flow, the superficial velocity the mean over the period):
+    k = H^2 / 12 per channel times the open fraction H / P = H^3 / (12 P)."""
+    return height**3 / (12.0 * period)
+
+
 def faxen_drag_coefficient(radius: float, half_gap: float) -> float:
     """Faxen (1946) drag F / (mu U) of a cylinder moving midway between two parallel plates at
     vanishing Reynolds number, as quoted by Ben Richou, Ambari & Naciri, Chem. Eng. Sci. 59, 3215
