@@ -29,11 +29,16 @@ def poiseuille_gradient(height: float, u_max: float, nu: float) -> float:
     return 8.0 * nu * u_max / height**2
 
 
-def parallel_channel_permeability(height: float, period: float) -> float:
+def parallel_channel_permeability(height: float, period: float, nodes: bool = False) -> float:
     """Darcy permeability of parallel plane channels of width H repeating every P across the flow
     (plane Poiseuille flow, the superficial velocity the mean over the period):
-    k = H^2 / 12 per channel times the open fraction H / P = H^3 / (12 P)."""
-    return height**3 / (12.0 * period)
+    k = H^2 / 12 per channel times the open fraction H / P = H^3 / (12 P).
+
+    nodes=True: the same with the superficial velocity the mean over the nodes of the exact
+    parabola u ~ s (H - s) sampled at s = 0, 1, ..., H (H whole; walls on nodes, as the lattice's
+    Inamuro walls), sum_s s (H - s) = (H^3 - H) / 6: k = (H^3 - H) / (12 P), 1 / H^2 below the
+    continuum value (the trapezoid rule's error on a parabola)."""
+    return (height**3 - (height if nodes else 0.0)) / (12.0 * period)
 
 
 def faxen_drag_coefficient(radius: float, half_gap: float) -> float:

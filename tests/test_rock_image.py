@@ -236,20 +236,27 @@ def test_rock_scene_with_fines_through_cli(tmp_path, capsys):
 def test_permeability_of_parallel_channels(tmp_path, capsys):
     """Plane Poiseuille flow in an image: three pores of 12 fluid rows between solid bands of 4
     rows, periodic along y (period P = 16), so each channel is H = 13 wide between the solid's
-    wall nodes. Darcy's k = mu <u_x> L / dp = H^3 / (12 P) (validation.parallel_channel_permeability:
-    k = H^2 / 12 per channel times the open fraction H / P) = 11.44. The run is 30 viscous times
-    H^2 / nu; tolerance 0.5 % (measured: see the README, "Rock from an image")."""
+    wall nodes. Darcy's k = mu <u_x> L / dp against validation.parallel_channel_permeability:
+    the continuum k = H^2 / 12 per channel times the open fraction H / P = H^3 / (12 P) = 11.443,
+    which the node mean of the superficial velocity misses by its quadrature error 1 / H^2
+    (0.59 %; tolerance 0.7 %), and the node mean of the exact parabola (H^3 - H) / (12 P) = 11.375
+    (tolerance 1e-4; measured 7.5e-7 at fp64: the lattice's channel flow is exact at the nodes).
+    6,000 steps: the permeability is steady to 1e-8 by 4,000 (3.5 viscous times H^2 / nu), the
+    pore speed 0.066 (the scene's dp = 1e-2; dp = 1e-3 gives the same k to 1e-6)."""
     image = tmp_path / "bands.png"
     band_image(image, 32, 3, 4, 12)
     out = tmp_path / "run"
-    code = main([ROCK_SCENE, "--steps", "50000", "--out", str(out), "--quiet", "--no-video", "--fp", str(FP),
-                 "--set", f"image={image}", "--set", "nx=32", "--set", "ny=48", "--set", "output_every=5000",
+    code = main([ROCK_SCENE, "--steps", "6000", "--out", str(out), "--quiet", "--no-video", "--fp", str(FP),
+                 "--set", f"image={image}", "--set", "nx=32", "--set", "ny=48", "--set", "output_every=1000",
                  "--set", "frame_every=0"])
     assert code == 0, capsys.readouterr().err
     summary = json.loads((out / "summary.json").read_text())
     derived = json.loads((out / "params.json").read_text())["derived"]
     assert derived["image"]["cleaning"]["thin_solid_nodes_added"] == 0  # nothing to clean
+    assert derived["geometry"]["porosity"] == 0.75
     np.testing.assert_allclose(derived["geometry"]["pore_size"]["d50"], 13.0)
-    exact = validation.parallel_channel_permeability(13.0, 16.0)
-    assert exact == pytest.approx(13.0**3 / 192.0)
-    np.testing.assert_allclose(summary["permeability"], exact, rtol=5e-3)
+    continuum = validation.parallel_channel_permeability(13.0, 16.0)
+    assert continuum == pytest.approx(13.0**3 / 192.0)
+    np.testing.assert_allclose(summary["permeability"], continuum, rtol=7e-3)
+    on_nodes = validation.parallel_channel_permeability(13.0, 16.0, nodes=True)
+    np.testing.assert_allclose(summary["permeability"], on_nodes, rtol=1e-4)
