@@ -12,10 +12,9 @@ on the rows y = 0 and y = ny - 1 instead, for images that are not periodic acros
 and right edges still meet across the periodic x face).
 
 Choices (lattice units, dx = dt = 1):
-- tau = 0.8 (nu = 0.1); dp = 2e-3 per period: at the default image the pore speeds stay below
-  0.01 (Mach < 0.02) and the pore Reynolds number u d50 / nu below 2 (laminar, Darcy's regime).
-- 20,000 steps: the permeability settles to 1e-3 of its final value by ~6,000 steps
-  (README, "Rock from an image").
+- tau = 0.8 (nu = 0.1); dp = 1e-2 per period: at the default image the largest speed is 0.012
+  (Mach 0.02) and the pore Reynolds number u_max d50 / nu = 1.7 (laminar: Darcy's regime).
+- 8,000 steps: the permeability is steady to 1e-6 by 4,000 (README, "Rock from an image").
 - fines (``fines=N``, default 0): neutrally buoyant discs of D = 6 placed at random (seeded) in
   the pore where their covered nodes keep 1 node from the solid and 1 node from each other; the
   DEM contact law of scenes/porous.py. The DEM knows discs and planes, not masks, so the rock
@@ -77,7 +76,7 @@ class Params:
     impact_speed: float = 0.01  # DEM reference impact speed [dx/dt]
     stress_points: int = 100  # surface-stress quadrature points per fine
     seed: int = 0  # seed of the fines' positions
-    steps: int = 20000
+    steps: int = 8000
     output_every: int = 500  # steps between timeseries rows
     frame_every: int = 1000  # steps between video frames
 
