@@ -3,13 +3,15 @@
 The rock is an image (PNG or TIFF), one node per pixel, read by ``Scene.obstacle_from_image``:
 solid where the grey level is above ``threshold`` (negative: Otsu's threshold), ``invert`` for
 images with dark grains; ``origin=upper``: image row 0 is the top of the domain, y = ny - 1.
-Features thinner than 3 nodes are cleaned (``clean``; what changed is logged and recorded in
-params.json under ``derived.image.cleaning``). The default image, scenes/data/rock.png (192 x 96,
-written by scenes/data/make_rock.py from a seeded, periodic Gaussian random field), is periodic
-along both axes, so the flow is too: a periodic sample of a larger rock, driven left to right by
-the pressure drop ``dp`` per period (as scenes/porous.py). ``side_walls=true`` puts Inamuro walls
-on the rows y = 0 and y = ny - 1 instead, for images that are not periodic across y (their left
-and right edges still meet across the periodic x face).
+``nodes_per_pixel=n`` refines the lattice under the same image (each pixel n x n nodes; keep the
+Reynolds number with dp / n^2). Features thinner than 3 nodes are cleaned (``clean``; what
+changed is logged and recorded in params.json under ``derived.image.cleaning``). The default
+image, scenes/data/rock.png (192 x 96, written by scenes/data/make_rock.py from a seeded,
+periodic Gaussian random field), is periodic along both axes, so the flow is too: a periodic
+sample of a larger rock, driven left to right by the pressure drop ``dp`` per period (as
+scenes/porous.py). ``side_walls=true`` puts Inamuro walls on the rows y = 0 and y = ny - 1
+instead, for images that are not periodic across y (their left and right edges still meet
+across the periodic x face).
 
 Choices (lattice units, dx = dt = 1):
 - tau = 0.8 (nu = 0.1); dp = 1e-2 per period: at the default image the largest speed is 0.012
@@ -31,7 +33,9 @@ Diagnostics (params.json ``derived.geometry``, computed once from the cleaned ma
 counted as solid rows): ``porosity``, ``connected_porosity`` (the pore connected across the
 period along x, taichi_lbmdem/pore_geometry.py), ``pore_size`` (local thickness: mean, d10, d50,
 d90 and a histogram). Timeseries and summary.json: ``permeability`` = mu <u_x> L / dp
-(pore_geometry.darcy_permeability, as scenes/porous.py), ``permeability_d50`` = k / d50^2, and
+(pore_geometry.darcy_permeability, as scenes/porous.py) [lattice units^2], ``permeability_d50``
+= k / d50^2, ``permeability_pixel2`` = k / nodes_per_pixel^2 [pixels^2, compares across
+``nodes_per_pixel``], and
 with fines ``penetration_mean`` (mean displacement of the fines along x, unwrapped across the
 period [lattice units]).
 """
@@ -62,6 +66,7 @@ class Params:
     invert: bool = False  # solid at or below the threshold (dark grains) instead
     origin: str = "upper"  # upper: image row 0 is the top (y = ny - 1); lower: row 0 is y = 0
     clean: bool = True  # clean features thinner than 3 nodes (README, "Rock from an image")
+    nodes_per_pixel: int = 1  # each pixel becomes n x n nodes (nearest neighbour): nx, ny = n x the image's
     side_walls: bool = False  # Inamuro walls on the rows y = 0 and y = ny - 1 (False: periodic across y)
     tau: float = 0.8  # relaxation time of the shear stress; nu = (tau - 1/2)/3
     collision: str = "bgk"  # collision operator: bgk, trt or mrt (README, "Collision operators")
@@ -186,18 +191,19 @@ def build(p: Params) -> Scene:
     if p.coupling not in COUPLINGS:
         raise ConfigError(f"coupling={p.coupling!r}: the rock's contact grains need an Inamuro coupling; "
                           f"use --set coupling=inamuro or coupling=inamuro_exact")
+    if p.fines < 0:
+        raise ConfigError(f"fines={p.fines} must be >= 0 (0: fluid only); use --set fines=12")
     if p.dp <= 0:
         raise ConfigError(f"dp={p.dp} must be > 0: the permeability is measured under a pressure drop; "
-                          "use --set dp=2e-3")
+                          "use --set dp=1e-2")
     walls = {Face.BOTTOM: Wall(), Face.TOP: Wall()} if p.side_walls else {}
     scene = Scene("rock_image", p.nx, p.ny, p.tau, steps=p.steps, collision=p.collision, streaming=p.streaming,
                   walls=walls, pressure_drop=p.dp, output_every=p.output_every)
     solid = scene.obstacle_from_image(image_path(p), threshold=None if p.threshold < 0 else p.threshold,
-                                      invert=p.invert, origin=p.origin, clean=p.clean)
+                                      invert=p.invert, origin=p.origin, clean=p.clean,
+                                      nodes_per_pixel=p.nodes_per_pixel)
     domain = scene.fluid.domain()
-    geometry_mask = solid.copy()
-    if p.side_walls:
-        geometry_mask[:, [0, -1]] = True  # the wall faces' rows are wall nodes
+    geometry_mask = solid | pore_geometry.face_rows(domain)  # the wall faces' rows are wall nodes
     geometry = pore_geometry.geometry_summary(geometry_mask, domain)
     scene.derived["geometry"] = geometry
     nu = viscosity_from_tau(p.tau)
@@ -208,6 +214,7 @@ def build(p: Params) -> Scene:
 
     scene.add_diagnostic("permeability", permeability)
     scene.add_diagnostic("permeability_d50", lambda sim: permeability(sim) / d50**2 if d50 > 0 else 0.0)
+    scene.add_diagnostic("permeability_pixel2", lambda sim: permeability(sim) / p.nodes_per_pixel**2)
     scene.frame_every = p.frame_every
     scene.frame_field = "speed"
     if p.fines > 0:

@@ -88,17 +88,22 @@ def read_grey(path: str | Path) -> np.ndarray:
 
 
 def image_to_mask(grey: np.ndarray, nx: int, ny: int, threshold: float | None = None, invert: bool = False,
-                  origin: str = "upper") -> tuple[np.ndarray, float]:
-    """The (nx, ny) solid mask of a grey image (rows, columns) = (ny, nx): solid where the grey
-    level is above ``threshold`` (bright grains, as in X-ray tomography; ``invert``: where it is
-    at or below), Otsu's threshold when None. Returns the mask and the threshold used."""
+                  origin: str = "upper", nodes_per_pixel: int = 1) -> tuple[np.ndarray, float]:
+    """The (nx, ny) solid mask of a grey image (rows, columns): solid where the grey level is
+    above ``threshold`` (bright grains, as in X-ray tomography; ``invert``: where it is at or
+    below), Otsu's threshold when None; each pixel becomes nodes_per_pixel x nodes_per_pixel
+    nodes (nearest neighbour), so (nx, ny) = nodes_per_pixel (columns, rows). Returns the mask
+    and the threshold used."""
     if origin not in ORIGINS:
         raise ConfigError(f"origin={origin!r} is unknown; use origin='upper' (image row 0 is the top, "
                           "y = ny - 1) or origin='lower' (row 0 is y = 0)")
+    if int(nodes_per_pixel) != nodes_per_pixel or nodes_per_pixel < 1:
+        raise ConfigError(f"nodes_per_pixel={nodes_per_pixel} must be a whole number >= 1; use --set nodes_per_pixel=1")
+    n = int(nodes_per_pixel)
     rows, columns = grey.shape
-    if (columns, rows) != (int(nx), int(ny)):
-        raise ConfigError(f"the image is {columns} x {rows} pixels (columns x rows) but the grid is "
-                          f"nx={nx} x ny={ny}; use --set nx={columns} ny={rows} (one node per pixel)")
+    if (n * columns, n * rows) != (int(nx), int(ny)):
+        raise ConfigError(f"the image is {columns} x {rows} pixels (columns x rows), {n} node(s) per pixel, but the "
+                          f"grid is nx={nx} x ny={ny}; use --set nx={n * columns} --set ny={n * rows}")
     level = otsu_threshold(grey) if threshold is None else float(threshold)
     if not np.isfinite(level):
         raise ConfigError(f"threshold={threshold} must be a finite grey level (or None: Otsu's)")
@@ -107,6 +112,8 @@ def image_to_mask(grey: np.ndarray, nx: int, ny: int, threshold: float | None = 
         solid = ~solid
     if origin == "upper":
         solid = solid[::-1]
+    if n > 1:
+        solid = np.kron(solid, np.ones((n, n), bool))
     return np.ascontiguousarray(solid.T), level
 
 
@@ -226,7 +233,8 @@ def clean_thin_features(mask: np.ndarray, domain: Domain, max_passes: int = 50) 
     phase, and whose every wall node has fluid on one side only (its normal, the sum of w_i c_i
     over its fluid neighbours, does not cancel: fluid.check_solid_thickness passes).
 
-    Steps (periodic axes wrap; beyond a wall face is solid):
+    Steps (periodic axes wrap; the node rows on wall faces, the domain's wall nodes, count as solid
+    and are returned as given):
     1. solid islands (8-connected) of fewer than 9 nodes, which no 3 x 3 square fits, are
        removed: they block no path;
     2. then, until nothing changes: solid nodes in no 3 x 3 solid square (plates and spurs 1-2
@@ -241,8 +249,10 @@ def clean_thin_features(mask: np.ndarray, domain: Domain, max_passes: int = 50) 
     """
     nd = _ndimage()
     periodic = (domain.periodic_x, domain.periodic_y)
-    solid = np.asarray(mask, dtype=bool).copy()
-    report = CleaningReport(solid_fraction_before=float(solid.mean()))
+    given = np.asarray(mask, dtype=bool)
+    faces = face_rows(domain)
+    solid = given | faces
+    report = CleaningReport(solid_fraction_before=float(given.mean()))
     labels, n = _labels(solid, periodic)
     if n:
         sizes = np.bincount(labels.ravel())
@@ -270,8 +280,19 @@ def clean_thin_features(mask: np.ndarray, domain: Domain, max_passes: int = 50) 
     else:
         raise ConfigError(f"image cleaning did not settle in {max_passes} passes; "
                           "segment the image with fewer features under 3 pixels")
+    solid = np.where(faces, given, solid)
     report.solid_fraction_after = float(solid.mean())
     return solid, report
+
+
+def face_rows(domain: Domain) -> np.ndarray:
+    """The nodes on the domain's wall faces (its outermost rows and columns along walled axes)."""
+    rows = np.zeros((domain.nx, domain.ny), bool)
+    if not domain.periodic_x:
+        rows[[0, -1], :] = True
+    if not domain.periodic_y:
+        rows[:, [0, -1]] = True
+    return rows
 
 
 # ------------------------------------------------------------------------------ diagnostics

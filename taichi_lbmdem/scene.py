@@ -191,10 +191,12 @@ class Scene:
 
     # -- geometry --------------------------------------------------------------------
     def obstacle_from_image(self, path, threshold: float | None = None, invert: bool = False,
-                            origin: str = "upper", clean: bool = True) -> np.ndarray:
-        """Set the obstacle from a segmented PNG or TIFF image, one node per pixel, and return it.
+                            origin: str = "upper", clean: bool = True, nodes_per_pixel: int = 1) -> np.ndarray:
+        """Set the obstacle from a segmented PNG or TIFF image and return it.
 
-        The image has ny rows and nx columns (else a ConfigError names the sizes to set).
+        Each pixel becomes nodes_per_pixel x nodes_per_pixel nodes (nearest neighbour; default
+        1): the image has ny / nodes_per_pixel rows and nx / nodes_per_pixel columns (else a
+        ConfigError names the sizes to set).
         Solid: grey level above ``threshold`` (None: Otsu's threshold; colour channels are
         averaged); ``invert``: solid at or below it instead. ``origin="upper"``: image row 0 is the
         top of the domain, y = ny - 1 (as the image is shown), so that node (x, y) is pixel
@@ -208,9 +210,9 @@ class Scene:
 
         nx, ny = self.fluid.nx, self.fluid.ny
         grey = pore_geometry.read_grey(path)
-        mask, level = pore_geometry.image_to_mask(grey, nx, ny, threshold, invert, origin)
+        mask, level = pore_geometry.image_to_mask(grey, nx, ny, threshold, invert, origin, nodes_per_pixel)
         record = {"path": str(path), "threshold": level, "otsu": threshold is None, "invert": bool(invert),
-                  "origin": origin, "clean": bool(clean)}
+                  "origin": origin, "clean": bool(clean), "nodes_per_pixel": int(nodes_per_pixel)}
         if clean:
             mask, report = pore_geometry.clean_thin_features(mask, self.fluid.domain())
             log.info(report.line())

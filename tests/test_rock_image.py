@@ -59,6 +59,9 @@ def test_obstacle_from_image_orientation(tmp_path, suffix):
     # a level between the two solid greys keeps only the 255 pixels; Otsu's splits 0 from 200-255
     bright = Scene("t", 7, 5, 0.8).obstacle_from_image(path, threshold=220, clean=False)
     assert solid_nodes(bright) == upper - {(6, 3), (3, 1)}
+    # two nodes per pixel: node (x, y) is node (x // 2, y // 2) of the one-node-per-pixel mask
+    fine = Scene("t", 14, 10, 0.8).obstacle_from_image(path, threshold=128, clean=False, nodes_per_pixel=2)
+    assert solid_nodes(fine) == {(x, y) for x in range(14) for y in range(10) if (x // 2, y // 2) in upper}
     otsu = Scene("t", 7, 5, 0.8)
     assert solid_nodes(otsu.obstacle_from_image(path, clean=False)) == upper
     assert 0 < otsu.derived["image"]["threshold"] < 200 and otsu.derived["image"]["otsu"]
@@ -67,8 +70,10 @@ def test_obstacle_from_image_orientation(tmp_path, suffix):
 def test_image_input_is_refused_in_one_line(tmp_path, monkeypatch):
     path = tmp_path / "rock.png"
     iio.imwrite(path, IMAGE)
-    with pytest.raises(ConfigError, match=r"7 x 5 pixels .* use --set nx=7 ny=5"):
+    with pytest.raises(ConfigError, match=r"7 x 5 pixels .* use --set nx=7 --set ny=5"):
         Scene("t", 8, 5, 0.8).obstacle_from_image(path)
+    with pytest.raises(ConfigError, match=r"2 node\(s\) per pixel.* use --set nx=14 --set ny=10"):
+        Scene("t", 7, 5, 0.8).obstacle_from_image(path, nodes_per_pixel=2)
     with pytest.raises(ConfigError, match="origin='upper'"):
         Scene("t", 7, 5, 0.8).obstacle_from_image(path, origin="top")
     with pytest.raises(ConfigError, match="not found"):
@@ -120,6 +125,20 @@ def test_cleaning_of_thin_features():
     assert pg.connected_porosity(cleaned, domain) == 0.0
     assert not refused(cleaned, domain)
     assert report.solid_fraction_after == pytest.approx(cleaned.mean())
+
+
+def test_cleaning_counts_wall_faces_as_solid():
+    """With walls on the y faces, their node rows are wall nodes: the pore row y = 1, one node
+    wide between the bottom face row and a solid band (rows 2-6), is filled (H = 2 between the
+    wall nodes); the wide pore above stays, and the face rows come back as given (pore)."""
+    nx, ny = 30, 20
+    domain = Domain.from_walls(nx, ny, walls=[Face.BOTTOM, Face.TOP])
+    mask = np.zeros((nx, ny), bool)
+    mask[:, 2:7] = True
+    cleaned, report = pg.clean_thin_features(mask, domain)
+    assert cleaned[:, 1].all() and not cleaned[:, 0].any() and not cleaned[:, 7:].any()
+    assert report.thin_pore_nodes_filled == nx
+    assert not refused(cleaned, domain)
 
 
 def test_cleaning_makes_random_masks_acceptable():
