@@ -141,21 +141,22 @@ def _opening(phase: np.ndarray, periodic: tuple[bool, bool], outside: bool) -> n
     return _crop(nd.binary_dilation(nd.binary_erosion(padded, square), square), w) & phase
 
 
-def _labels(phase: np.ndarray, periodic: tuple[bool, bool]) -> tuple[np.ndarray, int]:
+def _labels(phase: np.ndarray, domain: Domain) -> tuple[np.ndarray, int]:
     """Connected components of ``phase`` (8-neighbour), merged across periodic faces."""
     nd = _ndimage()
     labels, n = nd.label(phase, structure=np.ones((3, 3), int))
     find = _UnionFind(n + 1)
-    for a, b, _ in _wrap_links(labels, periodic):
+    for a, b, _ in _wrap_links(labels, domain):
         find.union(a, b, 0)
     roots = np.array([find.root(k)[0] for k in range(n + 1)])
     return roots[labels], n
 
 
-def _wrap_links(labels: np.ndarray, periodic: tuple[bool, bool]):
+def _wrap_links(labels: np.ndarray, domain: Domain):
     """(label a, label b, shift in x periods) for each 8-neighbour link across a periodic face
     between two labelled nodes: b's node lies at a's plus the link, shift periods along x on."""
     nx, ny = labels.shape
+    periodic = (domain.periodic_x, domain.periodic_y)
     links = set()
     edge = np.zeros_like(labels, dtype=bool)
     edge[[0, -1], :] = True
@@ -167,7 +168,8 @@ def _wrap_links(labels: np.ndarray, periodic: tuple[bool, bool]):
                 sx, sy = tx // nx, ty // ny
                 if (sx == 0 and sy == 0) or (sx and not periodic[0]) or (sy and not periodic[1]):
                     continue
-                b = labels[tx % nx, ty % ny]
+                wx, wy = domain.wrap_np(tx, ty)
+                b = labels[int(wx), int(wy)]
                 if b:
                     links.add((int(labels[x, y]), int(b), int(sx)))
     return links
@@ -204,7 +206,7 @@ class _UnionFind:
 # ------------------------------------------------------------------------------ cleaning
 @dataclasses.dataclass
 class CleaningReport:
-    """What :func:`clean_thin_features` changed, in nodes (one node per pixel)."""
+    """What :func:`clean_thin_features` changed, in nodes."""
 
     islands_removed: int = 0  # solid islands smaller than a 3 x 3 square, removed
     island_nodes_removed: int = 0  # their nodes, now pore
@@ -253,7 +255,7 @@ def clean_thin_features(mask: np.ndarray, domain: Domain, max_passes: int = 50) 
     faces = face_rows(domain)
     solid = given | faces
     report = CleaningReport(solid_fraction_before=float(given.mean()))
-    labels, n = _labels(solid, periodic)
+    labels, n = _labels(solid, domain)
     if n:
         sizes = np.bincount(labels.ravel())
         small = (sizes < MIN_WIDTH * MIN_WIDTH) & (np.arange(len(sizes)) > 0)
@@ -312,7 +314,7 @@ def spanning_pore(mask: np.ndarray, domain: Domain) -> np.ndarray:
     if n == 0:
         return np.zeros_like(pore)
     find = _UnionFind(n + 1)
-    for a, b, shift in _wrap_links(labels, periodic):
+    for a, b, shift in _wrap_links(labels, domain):
         find.union(a, b, shift)
     roots = np.array([find.root(k)[0] for k in range(n + 1)])
     if periodic[0]:
@@ -388,16 +390,9 @@ def local_thickness(mask: np.ndarray, domain: Domain) -> np.ndarray:
                 block = slice(start, start + 4096)
                 inside = far[None, :] < rc[block, None]
                 k, o = np.nonzero(inside)
-                ti, tj = c[block][k, 0] + di[o], c[block][k, 1] + dj[o]
-                valid = np.ones(len(ti), bool)
-                if periodic[0]:
-                    ti %= nx
-                else:
-                    valid &= (ti >= 0) & (ti < nx)
-                if periodic[1]:
-                    tj %= ny
-                else:
-                    valid &= (tj >= 0) & (tj < ny)
+                wx, wy = domain.wrap_np(c[block][k, 0] + di[o], c[block][k, 1] + dj[o])
+                ti, tj = wx.astype(np.int64), wy.astype(np.int64)
+                valid = (wx >= 0) & (wx < nx) & (wy >= 0) & (wy < ny)  # beyond a wall face: no node
                 np.maximum.at(thickness, (ti[valid], tj[valid]), rc[block][k[valid]])
     return thickness
 
