@@ -169,11 +169,15 @@ def cell_overlap_np(dx, dy, radius: float):
     return area
 
 
-def cell_overlap_reference(offset, radius: float, samples: int = 2000) -> float:
-    """NumPy reference for cell_overlap: the covered fraction of samples^2 points of the cell."""
+def cell_overlap_reference(offset, radius: float, samples: int = 20000) -> float:
+    """NumPy reference for cell_overlap by quadrature, independent of its closed form: the midpoint
+    rule over ``samples`` columns of the cell, each column's covered height (the disc's chord
+    clipped to the cell) exact. Error: O(samples^-1.5) where a column is tangent to the circle,
+    under 1e-6 at the default."""
     import numpy as np
 
-    s = (np.arange(samples) + 0.5) / samples - 0.5
-    gx, gy = np.meshgrid(offset[0] + s, offset[1] + s, indexing="ij")
-    return float(((gx * gx + gy * gy) <= radius * radius).mean())
-
+    x = offset[0] + (np.arange(samples) + 0.5) / samples - 0.5
+    y0, y1 = offset[1] - 0.5, offset[1] + 0.5
+    half_chord = np.sqrt(np.clip(radius * radius - x * x, 0.0, None))
+    covered = np.clip(np.minimum(half_chord, y1) - np.maximum(-half_chord, y0), 0.0, None)
+    return float(covered.mean())

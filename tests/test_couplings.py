@@ -29,24 +29,27 @@ def node_fp() -> int:
 
 
 # ------------------------------------------------------------------------------- geometry laws
-def test_cell_overlap_matches_sampling_and_sums_to_the_disc_area():
-    """Reference: the covered fraction of a node's unit cell, sampled on 2000^2 points
-    (sampling error up to ~1/2000 per cut cell); the cells of a disc sum to pi R^2. The overlap
-    is exact (closed form between the breakpoints of the chord). Measured: max |exact - sampled|
-    = 1.3e-5 over 200 random cut cells (R = 2-12); the disc area to 2.2e-16 relative (R = 3,
-    8.3, 20); an 8-point Gauss rule along x, tried first, was off by up to 0.049 where the
-    circle crosses the cell nearly parallel to y. Tolerances 5e-5 and 1e-12."""
+def test_cell_overlap_matches_quadrature_and_sums_to_the_disc_area():
+    """Reference: the covered fraction of a node's unit cell by quadrature, 20000 columns with
+    the chord clipped exactly (cell_overlap_reference, error below 1e-6); the cells of a disc sum
+    to pi R^2. The overlap is exact (closed form between the breakpoints of the chord). Measured:
+    max |exact - quadrature| = 5.5e-7 over 200 random cut cells (R = 2-12; 1.3e-5 against a
+    2000^2-point sampling, that sampling's own error); the disc area to 2.2e-16 relative (R = 3,
+    8.3, 20); an 8-point Gauss rule along x, tried first, was off by up to 0.049 where the circle
+    crosses the cell nearly parallel to y. Tolerances 2e-6 and 1e-12."""
     rng = np.random.default_rng(5)
     worst = 0.0
     tested = 0
     while tested < 200:
         radius = rng.uniform(2.0, 12.0)
         offset = rng.uniform(-radius - 1.0, radius + 1.0, 2)
-        exact = cell_overlap_reference(offset, radius)
-        if 0.0 < exact < 1.0:
+        nearest = np.hypot(*np.clip(np.abs(offset) - 0.5, 0.0, None))
+        farthest = np.hypot(*(np.abs(offset) + 0.5))
+        if nearest < radius < farthest:  # the circle cuts the cell
+            exact = cell_overlap_reference(offset, radius)
             worst = max(worst, abs(float(cell_overlap_np(offset[0], offset[1], radius)) - exact))
             tested += 1
-    assert worst < 5e-5, f"max error {worst:.2e}"
+    assert worst < 2e-6, f"max error {worst:.2e}"
     for radius in (3.0, 8.3, 20.0):
         xs = np.arange(-radius - 2, radius + 3) + 0.37
         dx, dy = np.meshgrid(xs, xs - 0.21, indexing="ij")
