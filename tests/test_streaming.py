@@ -26,17 +26,18 @@ from .conftest import FP
 ROOT = Path(__file__).resolve().parents[1]
 STEPS = (151, 200)  # odd, even
 
-#: (scene file, --set values): the force drive, the sediment box (walls at rest and their
-#: corners, moving discs; they do not touch within 200 steps, so contacts are not compared), the
-#: porous cell (the periodic pressure drop, fixed grains, mobile fines) with Inamuro's coupling.
+#: (scene file, --set values): the porous cell (the periodic pressure drop, fixed grains, mobile
+#: fines, their contacts with the grains) with Inamuro's coupling; the cavity below holds the walls,
+#: their corners and a moving wall
 SCENES = {
-    "poiseuille-force": ("poiseuille.py", ["nx=24", "ny=17", "drive=force", "dp=1e-3"]),
-    "sediment": ("sediment.py", []),
     "porous": ("porous.py", []),
 }
-#: the pressure-driven channel (its periodic pressure jump is the porous cell's too) and the
-#: other couplings (a porous cell takes 2-4 minutes under load: compilation, twice)
+#: the force drive, the sediment box (walls at rest and their corners, moving discs; they do not
+#: touch within 200 steps), the pressure-driven channel (its periodic pressure jump is the porous
+#: cell's too) and the other couplings (each scene is two more compilations: 1-4 minutes)
 SLOW_SCENES = {
+    "poiseuille-force": ("poiseuille.py", ["nx=24", "ny=17", "drive=force", "dp=1e-3"]),
+    "sediment": ("sediment.py", []),
     "poiseuille-pressure": ("poiseuille.py", ["nx=24", "ny=17", "drive=pressure", "dp=1e-3"]),
     "porous-exact": ("porous.py", ["coupling=inamuro_exact"]),
     "porous-bounce-back": ("porous.py", ["coupling=bounce_back"]),
@@ -86,8 +87,31 @@ def cavity(streaming: str) -> Scene:
     return Scene("cavity", 37, 37, 0.6, walls=walls, streaming=streaming)
 
 
-def test_aa_is_bit_identical_to_pull_in_a_lid_driven_cavity():
-    assert_identical(run_scene(cavity("pull"), STEPS), run_scene(cavity("aa"), STEPS))
+def test_aa_is_bit_identical_to_pull_in_a_lid_driven_cavity_and_from_its_checkpoint():
+    # the walls, their corners and the moving lid, after an odd and an even number of steps; a
+    # checkpoint saved at the odd step (AA in its streamed state) holds the same populations as
+    # pull's, and the AA run restored from it goes on as the uninterrupted pull run (the disc state
+    # a checkpoint holds does not depend on the streaming)
+    sims = {mode: Simulation(cavity(mode)) for mode in ("pull", "aa")}
+    outs = {mode: [] for mode in sims}
+    saved = {}
+    done = 0
+    for n in STEPS:
+        for mode, sim in sims.items():
+            sim.advance(n - done)
+            outs[mode].append(read_outs(sim))
+            if n % 2:
+                saved[mode] = checkpoint.capture(sim)
+        done = n
+    assert_identical(outs["pull"], outs["aa"])
+    assert np.array_equal(saved["aa"][0]["populations:state"], saved["pull"][0]["populations:state"])
+    odd = next(n for n in STEPS if n % 2)
+    checkpoint.restore(sims["aa"], *saved["aa"])
+    sims["aa"].advance(STEPS[-1] - odd)
+    for key, value in read_outs(sims["aa"]).items():
+        assert np.array_equal(value, outs["pull"][-1][key]), key
+    for sim in sims.values():
+        sim.close()
 
 
 @pytest.mark.parametrize("periodic", [(True, True), (False, True), (True, False), (False, False)])
@@ -104,25 +128,6 @@ def test_aa_slots_round_trip(periodic):
     assert np.array_equal(state._physical(slots), g)
     state.set_deviations(g)
     assert np.array_equal(state.deviations(), g)
-
-
-def test_checkpoint_holds_physical_populations():
-    # saved at an odd step (AA in its streamed state): the same populations as pull's, and an AA
-    # run restored from its checkpoint goes on as the uninterrupted pull run
-    sims = {mode: Simulation(scene_with("sediment", mode)) for mode in ("pull", "aa")}
-    saved = {}
-    for mode, sim in sims.items():
-        sim.advance(75)
-        saved[mode] = checkpoint.capture(sim)
-        sim.advance(50)
-    assert np.array_equal(saved["aa"][0]["populations:state"], saved["pull"][0]["populations:state"])
-    reference = read_outs(sims["pull"])
-    checkpoint.restore(sims["aa"], *saved["aa"])
-    sims["aa"].advance(50)
-    for key, value in read_outs(sims["aa"]).items():
-        assert np.array_equal(value, reference[key]), key
-    for sim in sims.values():
-        sim.close()
 
 
 def test_streaming_option_is_checked():
