@@ -45,6 +45,9 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--vtk-every", type=int, default=0, metavar="K",
                    help="write ParaView files (fluid .vti, discs .vtp, .pvd series) every K steps (default 0: none)")
     p.add_argument("--no-video", action="store_true", help="do not write the MP4 animation")
+    p.add_argument("--video-scale", default=None, metavar="global|frame|fixed:VMAX",
+                   help="the MP4's colour scale: global over the run (default; the MP4 is written again at the "
+                        "end on it), each frame its own, or a fixed maximum in lattice units")
     loudness = p.add_mutually_exclusive_group()
     loudness.add_argument("--quiet", action="store_true", help="warnings and errors only, no progress bar")
     loudness.add_argument("--verbose", action="store_true", help="also debug messages (timings, tracebacks)")
@@ -83,6 +86,8 @@ def _main(args) -> int:
     out = args.out or default_out(scene.name)
     if args.no_video:
         scene.video = False
+    if args.video_scale is not None:
+        scene.video_scale = args.video_scale
     if args.gui:
         return _gui(args, scene, out)
     provenance = {"scene_file": str(Path(args.scene).resolve()), "scene_sha256": file_hash(args.scene),
@@ -141,8 +146,11 @@ def _resume(args) -> int:
         raise ConfigError(f"--resume: the scene now resolves {changed[0]}={params[changed[0]]}, the checkpoint has "
                           f"{meta['params'].get(changed[0])}; start a new run")
     scene.video = meta["video"]
+    scene.video_scale = meta.get("video_scale", "global")  # checkpoints before video_scale: the default
     if args.no_video:
         scene.video = False
+    if args.video_scale is not None:
+        scene.video_scale = args.video_scale
     total = meta["steps"] if args.steps is None else args.steps
     if total < meta["step"]:
         raise ConfigError(f"--steps {total}: the checkpoint is at step {meta['step']}; give a larger total")

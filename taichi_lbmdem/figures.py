@@ -35,16 +35,17 @@ from .errors import ConfigError
 from .logs import configure as configure_logging
 from .output import BASE_COLUMNS, TAIL_COLUMNS, atomic_write
 from .render import (
-    PAPER,
-    Backend,
+    FIELD_LABELS,
+    FIXED_FILL,
+    GLOBAL_SCALE,
+    MOBILE_FILL,
+    OUTLINE,
+    SOLID_NODE,
+    ColourScale,
     Crop,
-    Field,
-    FrameRenderer,
-    field_scale,
+    colour_table,
     field_values,
     resolve_crop,
-    streamline_image,
-    write_png,
 )
 
 log = logging.getLogger(__name__)
@@ -139,6 +140,7 @@ class FieldFrames:
     solid: np.ndarray
     origin: tuple[int, int]
     grid: tuple[int, int]
+    density: np.ndarray | None = None  # (frames, wx, wy) lattice density; None: not recorded
 
     def nearest(self, step: int) -> int:
         """Index of the frame nearest to ``step``."""
@@ -178,96 +180,423 @@ def particles_at(frames: dict[str, np.ndarray] | None, step: int, origin: tuple[
 # ---------------------------------------------------------------------------------------------
 # Figures
 
+#: Formats a figure is written in, chosen by the extension of --out: raster PNG, vector PDF and
+#: SVG (the shaded field is an image embedded in the vector file, the discs, lines and text vectors).
+FIGURE_FORMATS = ("png", "pdf", "svg")
+#: What a sheet shades (``--field``): the velocity (u_y for fig. 4, |u| for fig. 6), the
+#: pressure p = c_s^2 (rho - 1) = (rho - 1) / 3 beside it, or both, velocity then pressure.
+SHEET_FIELDS = ("velocity", "pressure", "both")
+PANEL_INCHES = 2.4  # the width of one panel of a sheet
+
+
+def figure_format(out: str | os.PathLike) -> str:
+    """png, pdf or svg, from the extension of ``out``; ConfigError for another."""
+    fmt = Path(out).suffix.lstrip(".").lower()
+    if fmt not in FIGURE_FORMATS:
+        raise ConfigError(f"--out {out}: give a file ending in {', '.join('.' + f for f in FIGURE_FORMATS)}")
+    return fmt
+
+
+@dataclass(frozen=True)
+class RunUnits:
+    """The physical units of a run directory: params.json's ``units`` block, ``dx`` (metres per
+    node) and ``dt`` (seconds per step); None where absent (lattice units)."""
+
+    dx: float | None = None
+    dt: float | None = None
+
+    @classmethod
+    def of(cls, run_dir: str | os.PathLike) -> RunUnits:
+        try:
+            units = json.loads((Path(run_dir) / "params.json").read_text()).get("units") or {}
+        except (OSError, ValueError, AttributeError):
+            return cls()
+
+        def positive(key: str) -> float | None:
+            value = units.get(key) if isinstance(units, dict) else None
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+            return float(value) if ok else None
+
+        return cls(positive("dx"), positive("dt"))
+
+
+NO_UNITS = RunUnits()  # lattice units
+
+
+#: SI prefixes a length, speed or time is shown with: the largest whose value is >= 1.
+_PREFIXES = ((1.0, ""), (1e-3, "m"), (1e-6, "\u00b5"))
+
+
+def _prefixed(value: float, unit: str) -> tuple[float, str]:
+    """(the factor from SI to the shown unit, its name) for a typical ``value`` in SI units."""
+    for scale, prefix in _PREFIXES:
+        if abs(value) >= scale:
+            return 1.0 / scale, prefix + unit
+    return 1.0 / _PREFIXES[-1][0], _PREFIXES[-1][1] + unit
+
+
+@dataclass(frozen=True)
+class Display:
+    """How a sheet shows lattice quantities: in physical units where the run's dx (lengths) and
+    dx, dt (speeds, pressure, time) are known, else in lattice units. Each quantity in the shown
+    unit is the lattice value times its factor."""
+
+    length: float  # shown length per node
+    length_unit: str  # "nodes", "m", "mm" or "um" (micro sign)
+    velocity: float
+    velocity_unit: str  # "lattice", "m/s", "mm/s", ...
+    pressure: float  # p / rho_0: lattice p (rho_0 = 1) times (dx / dt)^2
+    pressure_unit: str  # "lattice" or "m^2/s^2" (superscript two)
+    dt: float | None  # seconds per step; None: the frames' own time
+
+    @classmethod
+    def of(cls, units: RunUnits, width: int) -> Display:
+        """For a window ``width`` nodes wide: lengths with the prefix that shows its width >= 1."""
+        if units.dx is None:
+            return cls(1.0, "nodes", 1.0, "lattice", 1.0, "lattice", units.dt)
+        to_shown, length_unit = _prefixed(width * units.dx, "m")
+        length = units.dx * to_shown
+        if units.dt is None:
+            return cls(length, length_unit, 1.0, "lattice", 1.0, "lattice", None)
+        c = units.dx / units.dt  # metres per second per lattice speed
+        to_shown, velocity_unit = _prefixed(0.01 * c, "m/s")  # 0.01: a typical lattice speed
+        return cls(length, length_unit, c * to_shown, velocity_unit, c * c, "m\u00b2/s\u00b2", units.dt)
+
+    def time(self, step: int, recorded: float) -> str:
+        """The panel's time: step x dt in (prefixed) seconds, else the recorded time."""
+        if self.dt is None:
+            return f"t = {recorded:.6g}"
+        to_shown, unit = _prefixed(step * self.dt, "s")
+        return f"t = {step * self.dt * to_shown:.4g} {unit}"
+
+    def label(self, quantity: str) -> str:
+        """The colour bar's label of u_y, |u| or p."""
+        if quantity == "pressure":
+            return "p [lattice]" if self.pressure_unit == "lattice" else f"p/\u03c1\u2080 [{self.pressure_unit}]"
+        return f"{FIELD_LABELS[quantity].split(' ')[0]} [{self.velocity_unit}]"
+
+
+def pressure_of(density: np.ndarray) -> np.ndarray:
+    """The lattice pressure deviation p = c_s^2 (rho - 1) = (rho - 1) / 3 (D2Q9, rho_0 = 1)."""
+    return (np.asarray(density, np.float64) - 1.0) / 3.0
+
+
+def match_steps(recorded: np.ndarray, steps: list[int], strict: bool, what: str) -> list[int]:
+    """The index of the recorded frame of each requested step. A step counts as recorded only
+    when it is one exactly; otherwise the nearest frame stands in, with a warning naming the
+    step asked and the one used, or, when ``strict``, a ConfigError. what: names the frames."""
+    indices = []
+    for step in steps:
+        k = int(np.argmin(np.abs(recorded - step)))
+        used = int(recorded[k])
+        if used != step:
+            every = np.unique(np.diff(recorded))
+            spacing = f", every {int(every[0])}" if len(every) == 1 else ""
+            where = f"{what} has no frame at step {step} (frames at {int(recorded[0])}..{int(recorded[-1])}{spacing})"
+            if strict:
+                raise ConfigError(f"--steps {step}: {where}; ask for recorded steps or drop --strict")
+            log.warning("%s; showing step %d, the nearest", where, used)
+        indices.append(k)
+    return indices
+
 
 @dataclass
-class _Run:
-    """A run directory opened for a figure: its fields, discs and the chosen frame indices."""
+class FigureRun:
+    """A run opened for a figure: its fields, discs, units, the shown window and the chosen frames."""
 
     frames: FieldFrames
     particles: dict[str, np.ndarray] | None
     indices: list[int]
+    crop: Crop  # the shown window, in the saved window's coordinates
+    display: Display
+    name: str  # the run, in messages
 
     @classmethod
-    def open(cls, run_dir: str | os.PathLike, steps: list[int]) -> _Run:
+    def open(cls, run_dir: str | os.PathLike, steps: list[int], crop: Crop | None = None,
+             strict: bool = False) -> FigureRun:
+        """A run directory's frames.npz, particles.npz and params.json units."""
+        frames = load_frames(run_dir)
+        return cls.of(frames, load_particle_frames(run_dir), steps, crop=crop, strict=strict,
+                      units=RunUnits.of(run_dir), name=str(run_dir))
+
+    @classmethod
+    def of(cls, frames: FieldFrames, particles: dict[str, np.ndarray] | None, steps: list[int], *,
+           crop: Crop | None = None, strict: bool = False, units: RunUnits = NO_UNITS,
+           name: str = "the run") -> FigureRun:
+        """Frames and discs (as load_frames and load_particle_frames give them) at the requested
+        steps (see :func:`match_steps`); crop: the shown lattice window, default the saved one;
+        name: the run, in messages."""
         if not steps:
             raise ConfigError("--steps: give at least one step")
-        frames = load_frames(run_dir)
-        return cls(frames, load_particle_frames(run_dir), [frames.nearest(s) for s in steps])
+        indices = match_steps(frames.step, steps, strict, f"{name}/{FRAMES_FILE}")
+        if particles is not None and len(particles["step"]):
+            match_steps(particles["step"], [int(frames.step[i]) for i in indices], strict,
+                        f"{name}/{PARTICLES_FILE} (the discs)")
+        ox, oy = frames.origin
+        window = None if crop is None else (crop[0] - ox, crop[1] - ox, crop[2] - oy, crop[3] - oy)
+        window = resolve_crop(*frames.solid.shape, window)
+        return cls(frames, particles, indices, window, Display.of(units, window[1] - window[0]), name)
 
-    def window_crop(self, crop: Crop | None) -> Crop | None:
-        """A lattice crop in the coordinates of the saved window."""
-        if crop is None:
-            return None
+    def quantities(self, velocity: str, field: str) -> list[str]:
+        """What the panels of ``field`` (SHEET_FIELDS) shade, velocity (``velocity``: "vy" or
+        "speed") first; ConfigError for pressure when the run recorded no density."""
+        if field not in SHEET_FIELDS:
+            raise ConfigError(f"--field {field}: use {', '.join(SHEET_FIELDS)}")
+        if field != "velocity" and self.frames.density is None:
+            raise ConfigError(f"--field {field}: no pressure recorded in this run ({self.name}/{FRAMES_FILE} holds "
+                              "no density frames); rerun the scene with density frames recorded, or use "
+                              "--field velocity")
+        return {"velocity": [velocity], "pressure": ["pressure"], "both": [velocity, "pressure"]}[field]
+
+    def values(self, quantity: str) -> np.ndarray:
+        """u_y, |u| or p over every recorded frame, within the crop, in the shown units:
+        (frames, wx, wy)."""
+        x0, x1, y0, y1 = self.crop
+        if quantity == "pressure":
+            return pressure_of(self.frames.density[:, x0:x1, y0:y1]) * self.display.pressure
+        return field_values(self.frames.velocity[:, x0:x1, y0:y1], quantity) * self.display.velocity
+
+    def extent(self) -> tuple[float, float, float, float]:
+        """The crop's (left, right, bottom, top) in shown lengths: node i covers i -+ 1/2."""
+        x0, x1, y0, y1 = self.crop
         ox, oy = self.frames.origin
-        return (crop[0] - ox, crop[1] - ox, crop[2] - oy, crop[3] - oy)
+        f = self.display.length
+        return ((ox + x0 - 0.5) * f, (ox + x1 - 0.5) * f, (oy + y0 - 0.5) * f, (oy + y1 - 0.5) * f)
 
-    def vmax(self, field: Field, crop: Crop | None) -> float | None:
-        """One colour scale for all chosen frames: the largest over them, within the crop."""
-        x0, x1, y0, y1 = resolve_crop(*self.frames.solid.shape, crop)
-        values = field_values(self.frames.velocity[self.indices, x0:x1, y0:y1], field)
-        return field_scale(values, field)
-
-    def renderer(self, field: Field, crop: Crop | None, title: str, pixels_per_node: int,
-                 backend: Backend) -> FrameRenderer:
-        window = self.window_crop(crop)
-        return FrameRenderer(*self.frames.solid.shape, field=field, crop=window, pixels_per_node=pixels_per_node,
-                             vmax=self.vmax(field, window), title=title, backend=backend)
-
-    def scene(self, k: int) -> tuple[np.ndarray, np.ndarray, dict | None, int, float]:
-        """velocity, solid, particles, step, time of chosen frame number ``k``."""
+    def step(self, k: int) -> tuple[int, str]:
+        """Step and shown time of chosen frame number ``k``."""
         i = self.indices[k]
-        step = int(self.frames.step[i])
-        return (self.frames.velocity[i], self.frames.solid, particles_at(self.particles, step, self.frames.origin),
-                step, float(self.frames.time[i]))
+        return int(self.frames.step[i]), self.display.time(int(self.frames.step[i]), float(self.frames.time[i]))
+
+    def discs(self, k: int) -> dict | None:
+        """The discs at chosen frame number ``k``, in lattice coordinates."""
+        return particles_at(self.particles, int(self.frames.step[self.indices[k]]), (0, 0))
+
+    def solid(self) -> np.ndarray:
+        x0, x1, y0, y1 = self.crop
+        return self.frames.solid[x0:x1, y0:y1]
+
+    def velocity(self, k: int) -> np.ndarray:
+        x0, x1, y0, y1 = self.crop
+        return self.frames.velocity[self.indices[k], x0:x1, y0:y1]
 
 
-def figure4(run_dir: str | os.PathLike, steps: list[int], out_png: str | os.PathLike, *, columns: int = 4,
-            pixels_per_node: int = 4, backend: Backend = "auto") -> Path:
-    """Sediment snapshots (paper fig. 4): one tile per requested step (the nearest saved frame),
-    ``columns`` tiles a row, u_y shading on one colour scale, discs with rotation lines."""
-    run = _Run.open(run_dir, steps)
-    renderer = run.renderer("vy", None, "", pixels_per_node, backend)
-    tiles = [renderer.render(*run.scene(k)) for k in range(len(steps))]
-    return write_png(out_png, tile(tiles, columns))
+def _colour_map(quantity: str):
+    """The paper's shading: grey ramp for u_y, viridis for |u|; a diverging map for p; solid
+    nodes (masked) in slate blue."""
+    from matplotlib import colormaps
+    from matplotlib.colors import ListedColormap
+
+    base = colormaps["RdBu_r"] if quantity == "pressure" else ListedColormap(colour_table(quantity) / 255.0)
+    return base.with_extremes(bad=np.array(SOLID_NODE) / 255.0)
+
+
+def _shade(ax, run: FigureRun, values: np.ndarray, vmax: float | None, quantity: str):
+    """The field (wx, wy), solid nodes masked, on its colour scale (symmetric but for |u|)."""
+    vmax = vmax or 1.0  # a fluid at rest: every value is 0 and the scale does not matter
+    low = 0.0 if quantity == "speed" else -vmax
+    shown = np.ma.array(values.T, mask=run.solid().T)
+    return ax.imshow(shown, origin="lower", extent=run.extent(), cmap=_colour_map(quantity), vmin=low, vmax=vmax,
+                     interpolation="nearest")
+
+
+def _draw_discs(ax, discs: dict | None, length: float, rotation: bool = True) -> None:
+    """Discs as vector circles (mobile near white, fixed grains brown) with, when ``rotation``,
+    a line from the centre of each mobile disc to its rim along its angle."""
+    from matplotlib.collections import LineCollection, PatchCollection
+    from matplotlib.patches import Circle
+
+    if discs is None or len(discs["x"]) == 0:
+        return
+    x, y = np.asarray(discs["x"], float) * length, np.asarray(discs["y"], float) * length
+    r = 0.5 * np.asarray(discs["diameter"], float) * length
+    fixed = np.asarray(discs["fixed"], bool)
+    face = np.where(fixed[:, None], np.array(FIXED_FILL), np.array(MOBILE_FILL)) / 255.0
+    ax.add_collection(PatchCollection([Circle((a, b), c) for a, b, c in zip(x, y, r)], facecolors=face,
+                                      edgecolors=np.array(OUTLINE) / 255.0, linewidths=0.6, zorder=3))
+    if rotation:
+        mobile = ~fixed
+        angle = np.asarray(discs["angle"], float)[mobile]
+        rim = np.stack([x[mobile] + r[mobile] * np.cos(angle), y[mobile] + r[mobile] * np.sin(angle)], axis=1)
+        segments = np.stack([np.stack([x[mobile], y[mobile]], axis=1), rim], axis=1)
+        ax.add_collection(LineCollection(segments, colors=np.array(OUTLINE) / 255.0, linewidths=0.8, zorder=4))
+
+
+def _streamlines(ax, run: FigureRun, k: int) -> None:
+    """Streamlines of chosen frame ``k`` on white, solid nodes shaded, stopping at them, and the
+    discs without rotation lines (vectors)."""
+    from matplotlib.colors import ListedColormap
+
+    velocity, solid = run.velocity(k), run.solid()
+    left, right, bottom, top = run.extent()
+    f = run.display.length
+    ax.imshow(np.ma.array(np.ones(solid.shape).T, mask=~solid.T), origin="lower", extent=run.extent(),
+              cmap=ListedColormap([np.array(SOLID_NODE) / 255.0]), vmin=0, vmax=1, interpolation="nearest")
+    u, v = (np.ma.array(velocity[..., c].T, mask=solid.T) for c in (0, 1))
+    xs = np.linspace(left + 0.5 * f, right - 0.5 * f, solid.shape[0])
+    ys = np.linspace(bottom + 0.5 * f, top - 0.5 * f, solid.shape[1])
+    ax.streamplot(xs, ys, u, v, density=1.5, linewidth=0.7, color="black", arrowsize=0.6)
+    _draw_discs(ax, run.discs(k), f, rotation=False)
+
+
+def _frame_axes(ax, run: FigureRun, title: str) -> None:
+    """Limits, equal aspect, axis labels in the shown length unit and the panel's title."""
+    left, right, bottom, top = run.extent()
+    ax.set_xlim(left, right)
+    ax.set_ylim(bottom, top)
+    ax.set_aspect("equal")
+    ax.set_xlabel(f"x [{run.display.length_unit}]")
+    ax.set_ylabel(f"y [{run.display.length_unit}]")
+    ax.set_title(title, fontsize=8)
+    ax.tick_params(labelsize=7)
+
+
+def scale_bar_length(width: float) -> float:
+    """A round length (1, 2 or 5 x 10^k) near a fifth of ``width``, for the scale bar."""
+    target = width / 5.0
+    power = 10.0 ** math.floor(math.log10(target))
+    return max((m * power for m in (1, 2, 5) if m * power <= target), default=power)
+
+
+def _scale_bar(ax, run: FigureRun) -> None:
+    """A scale bar in the lower left of the panel, labelled in the shown length unit."""
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    left, right, _, _ = run.extent()
+    length = scale_bar_length(right - left)
+    bar = AnchoredSizeBar(ax.transData, length, f"{length:g} {run.display.length_unit}", "lower left", pad=0.3,
+                          sep=2, color="black", frameon=True, size_vertical=0, fontproperties={"size": 7})
+    bar.patch.set_alpha(0.75)
+    ax.add_artist(bar)
+
+
+@dataclass
+class Sheet:
+    """A matplotlib figure of panels, rows x columns; the images of its shaded panels by their
+    colour bar's label."""
+
+    figure: object
+    axes: np.ndarray  # (rows, columns)
+    dpi: float
+    images: dict[str, list]
+
+    @classmethod
+    def make(cls, run: FigureRun, rows: int, columns: int, pixels_per_node: int) -> Sheet:
+        from matplotlib.figure import Figure
+
+        x0, x1, y0, y1 = run.crop
+        height = PANEL_INCHES * (y1 - y0) / (x1 - x0)
+        figure = Figure(figsize=(PANEL_INCHES * columns + 1.6, (height + 0.55) * rows + 0.4), layout="constrained")
+        axes = figure.subplots(rows, columns, squeeze=False, sharex=True, sharey=True)
+        # the raster resolution: pixels_per_node pixels per node (at least 150 dpi)
+        return cls(figure, axes, max(150.0, pixels_per_node * (x1 - x0) / PANEL_INCHES), {})
+
+    def shade(self, panels: list[tuple], run: FigureRun, scale: ColourScale, quantity: str, label: str) -> None:
+        """Shade ``panels``, (axes, chosen frame k), of one run and quantity: one colour bar for
+        them, or one each with ``--colour-scale frame``."""
+        values = run.values(quantity)
+        limits = scale.limits(values, [run.indices[k] for _, k in panels], 1 if quantity == "pressure" else 0)
+        images = [_shade(ax, run, values[run.indices[k]], vmax, quantity) for (ax, k), vmax in zip(panels, limits)]
+        self.images[label] = images
+        if scale.mode == "frame":
+            for (ax, _), image in zip(panels, images):
+                self.figure.colorbar(image, ax=ax, label=label, shrink=0.9)
+        else:
+            self.figure.colorbar(images[0], ax=[ax for ax, _ in panels], label=label, shrink=0.8)
+
+    def write(self, out: str | os.PathLike) -> Path:
+        out = Path(out)
+        fmt = figure_format(out)
+        for ax in self.axes.ravel():
+            if ax.has_data():
+                ax.label_outer()
+            else:
+                ax.set_visible(False)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write(out, lambda tmp: self.figure.savefig(tmp, format=fmt, dpi=self.dpi))
+        return out
+
+
+def figure4(run_dir: str | os.PathLike, steps: list[int], out: str | os.PathLike, *, columns: int = 4,
+            pixels_per_node: int = 4, field: str = "velocity", scale: ColourScale = GLOBAL_SCALE,
+            strict: bool = False) -> Path:
+    """Sediment snapshots (paper fig. 4) of a run directory, written as PNG, PDF or SVG by the
+    extension of ``out``: see :func:`fig4_sheet`; a step without a recorded frame: see
+    :func:`match_steps`."""
+    figure_format(out)
+    run = FigureRun.open(run_dir, steps, strict=strict)
+    return fig4_sheet(run, columns=columns, pixels_per_node=pixels_per_node, field=field, scale=scale).write(out)
+
+
+def fig4_sheet(run: FigureRun, *, columns: int = 4, pixels_per_node: int = 4, field: str = "velocity",
+               scale: ColourScale = GLOBAL_SCALE) -> Sheet:
+    """One panel per chosen frame, ``columns`` frames a row, u_y shading (``field`` "pressure":
+    p, "both": u_y and p side by side), discs with rotation lines; axes in the run's units, a
+    scale bar in the first panel, a colour bar per shaded quantity (per panel with the
+    ``frame`` scale)."""
+    if columns < 1:
+        raise ConfigError(f"--columns {columns} must be >= 1")
+    quantities = run.quantities("vy", field)
+    count = len(run.indices)
+    per_row = min(columns, count)
+    sheet = Sheet.make(run, -(-count // per_row), per_row * len(quantities), pixels_per_node)
+    panels: dict[str, list] = {q: [] for q in quantities}
+    for k in range(count):
+        row, column = divmod(k, per_row)
+        step, when = run.step(k)
+        for n, quantity in enumerate(quantities):
+            ax = sheet.axes[row, column * len(quantities) + n]
+            panels[quantity].append((ax, k))
+            _draw_discs(ax, run.discs(k), run.display.length)
+            _frame_axes(ax, run, f"step {step}, {when}" + ("  (p)" if len(quantities) > 1 and n else ""))
+    for quantity in quantities:
+        sheet.shade(panels[quantity], run, scale, quantity, run.display.label(quantity))
+    _scale_bar(sheet.axes[0, 0], run)
+    return sheet
 
 
 def figure6(run_dir_model1: str | os.PathLike, run_dir_model2: str | os.PathLike, steps: list[int],
-            out_png: str | os.PathLike, crop: Crop = FIG6_CROP, *, pixels_per_node: int = 4,
-            backend: Backend = "auto") -> Path:
-    """Fines through porous rock (paper fig. 6): one row per requested step, four columns: model 1
-    particles over speed shading, model 1 streamlines, model 2 particles, model 2 streamlines.
-    crop: the lattice window (x0, x1, y0, y1), half-open; each model has its own colour scale."""
-    runs = [_Run.open(run_dir, steps) for run_dir in (run_dir_model1, run_dir_model2)]
-    renderers = [run.renderer("speed", crop, f"model {m}", pixels_per_node, backend) for m, run in enumerate(runs, 1)]
-    tiles = []
-    for k in range(len(steps)):
-        for m, (run, renderer) in enumerate(zip(runs, renderers), 1):
-            velocity, solid, particles, step, time = run.scene(k)
-            tiles.append(renderer.render(velocity, solid, particles, step, time))
-            panel = streamline_image(velocity, solid, particles, renderer.crop, pixels_per_node=pixels_per_node)
-            tiles.append(renderer.frame_panel(panel, step, time, f"model {m} streamlines"))
-    return write_png(out_png, tile(tiles, 4))
+            out: str | os.PathLike, crop: Crop = FIG6_CROP, *, pixels_per_node: int = 4, field: str = "velocity",
+            scale: ColourScale = GLOBAL_SCALE, strict: bool = False) -> Path:
+    """Fines through porous rock (paper fig. 6) of two run directories (model 1, model 2),
+    written as PNG, PDF or SVG by the extension of ``out``: see :func:`fig6_sheet`. crop: the
+    lattice window (x0, x1, y0, y1), half-open. Missing steps as in :func:`figure4`."""
+    figure_format(out)
+    runs = [FigureRun.open(run_dir, steps, crop, strict) for run_dir in (run_dir_model1, run_dir_model2)]
+    return fig6_sheet(runs, pixels_per_node=pixels_per_node, field=field, scale=scale).write(out)
 
 
-def tile(images: list[np.ndarray], columns: int) -> np.ndarray:
-    """Images in rows of ``columns``, left to right then top to bottom, each cell the size of the
-    largest image (smaller ones padded with white on the right and bottom)."""
-    h = max(im.shape[0] for im in images)
-    w = max(im.shape[1] for im in images)
-    rows = -(-len(images) // columns)
-    sheet = np.full((rows * h, min(columns, len(images)) * w, 3), PAPER, np.uint8)
-    for n, im in enumerate(images):
-        r, c = divmod(n, columns)
-        sheet[r * h:r * h + im.shape[0], c * w:c * w + im.shape[1]] = im
+def fig6_sheet(runs: list[FigureRun], *, pixels_per_node: int = 4, field: str = "velocity",
+               scale: ColourScale = GLOBAL_SCALE) -> Sheet:
+    """One row per chosen frame; per model, its particles over speed shading (``field``
+    "pressure": over p, "both": both panels) and its streamlines; each model its own colour
+    scales. Axes, scale bar and colour bars as in :func:`fig4_sheet`."""
+    quantities = runs[0].quantities("speed", field)
+    for run in runs[1:]:
+        run.quantities("speed", field)
+    group = len(quantities) + 1  # the shaded panels, then the streamlines
+    sheet = Sheet.make(runs[0], len(runs[0].indices), len(runs) * group, pixels_per_node)
+    for m, run in enumerate(runs):
+        panels: dict[str, list] = {q: [] for q in quantities}
+        for k in range(len(run.indices)):
+            step, when = run.step(k)
+            for n, quantity in enumerate(quantities):
+                ax = sheet.axes[k, m * group + n]
+                panels[quantity].append((ax, k))
+                _draw_discs(ax, run.discs(k), run.display.length)
+                name = "pressure" if quantity == "pressure" else "speed"
+                _frame_axes(ax, run, f"model {m + 1} {name}, step {step}, {when}")
+            ax = sheet.axes[k, m * group + len(quantities)]
+            _streamlines(ax, run, k)
+            _frame_axes(ax, run, f"model {m + 1} streamlines, step {step}")
+        for quantity in quantities:
+            sheet.shade(panels[quantity], run, scale, quantity, f"model {m + 1} {run.display.label(quantity)}")
+    _scale_bar(sheet.axes[0, 0], runs[0])
     return sheet
 
 
 # ---------------------------------------------------------------------------------------------
 # Sweeps
-
-#: Formats the sweep figure is written in, chosen by the extension of --out.
-SWEEP_FORMATS = ("png", "pdf", "svg")
-
 
 def _read_sweep(sweep_dir: Path) -> tuple[list[tuple[str, list[str]]], list[dict]]:
     """The grid of a sweep directory (sweep.json) and the rows of its stats.csv (numbers as floats)."""
@@ -297,9 +626,7 @@ def sweep_figure(sweep_dir: str | os.PathLike, out: str | os.PathLike | None = N
 
     sweep_dir = Path(sweep_dir)
     out = Path(out) if out is not None else sweep_dir / "sweep.png"
-    fmt = out.suffix.lstrip(".").lower()
-    if fmt not in SWEEP_FORMATS:
-        raise ConfigError(f"--out {out}: give a file ending in {', '.join('.' + f for f in SWEEP_FORMATS)}")
+    fmt = figure_format(out)
     grid, rows = _read_sweep(sweep_dir)
     if not rows:
         raise ConfigError(f"{sweep_dir}/stats.csv has no rows: no run of the sweep ended ok yet")
@@ -393,13 +720,24 @@ def make_parser() -> argparse.ArgumentParser:
                                 description="The paper's figures from run directories.")
     sub = p.add_subparsers(dest="figure", required=True)
     common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--steps", type=_int_list, required=True, help="comma-separated steps, e.g. 1000,7000,10000")
-    common.add_argument("--out", required=True, help="output PNG")
-    common.add_argument("--pixels-per-node", type=int, default=4)
-    common.add_argument("--backend", default="auto", choices=["auto", "ggui", "fallback"])
+    common.add_argument("--steps", type=_int_list, required=True,
+                        help="comma-separated recorded steps, e.g. 1000,7000,10000 (another step: the nearest "
+                             "frame, with a warning)")
+    common.add_argument("--out", required=True, help="output file: .png (raster), .pdf or .svg (vector)")
+    common.add_argument("--pixels-per-node", type=int, default=4,
+                        help="raster resolution of the shaded field: pixels per node (at least 150 dpi)")
+    common.add_argument("--backend", default="auto", choices=["auto", "ggui", "fallback"],
+                        help="no effect: the sheets are drawn by matplotlib (accepted for older command lines)")
+    common.add_argument("--colour-scale", default="global", metavar="global|frame|fixed:VMAX[,PMAX]",
+                        help="colour-scale maxima: global over the run's recorded frames (default), each frame "
+                             "its own, or fixed (velocity, pressure; in the colour bar's units)")
+    common.add_argument("--field", default="velocity", choices=SHEET_FIELDS,
+                        help="what the panels shade: the velocity (default), the pressure, or both side by side")
+    common.add_argument("--strict", action="store_true",
+                        help="a requested step without a recorded frame is an error, not a warning")
     fig4 = sub.add_parser("fig4", parents=[common], help="sedimentation snapshots (paper fig. 4)")
     fig4.add_argument("run", help="run directory with frames.npz and particles.npz")
-    fig4.add_argument("--columns", type=int, default=4)
+    fig4.add_argument("--columns", type=int, default=4, help="steps per row")
     fig6 = sub.add_parser("fig6", parents=[common], help="fines through porous rock, two models (paper fig. 6)")
     fig6.add_argument("run1", help="model 1 run directory")
     fig6.add_argument("run2", help="model 2 run directory")
@@ -415,22 +753,18 @@ def make_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     """Make one figure; 0 when written, 2 on bad input (one ``error:`` line)."""
-    from . import runtime
-
     args = make_parser().parse_args(argv)
     configure_logging()
     try:
-        if args.figure == "sweep":  # matplotlib alone: no Taichi
+        if args.figure == "sweep":
             out = sweep_figure(args.dir, args.out, args.final)
         else:
-            if not runtime.is_initialised():  # GGUI needs Taichi; the precision does not matter here
-                runtime.init("cpu", 32)
+            options = {"pixels_per_node": args.pixels_per_node, "field": args.field, "strict": args.strict,
+                       "scale": ColourScale.parse(args.colour_scale)}
             if args.figure == "fig4":
-                out = figure4(args.run, args.steps, args.out, columns=args.columns,
-                              pixels_per_node=args.pixels_per_node, backend=args.backend)
+                out = figure4(args.run, args.steps, args.out, columns=args.columns, **options)
             else:
-                out = figure6(args.run1, args.run2, args.steps, args.out, args.crop,
-                              pixels_per_node=args.pixels_per_node, backend=args.backend)
+                out = figure6(args.run1, args.run2, args.steps, args.out, args.crop, **options)
     except ValueError as exc:  # ConfigError included
         log.error("%s", exc)
         return 2

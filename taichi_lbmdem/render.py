@@ -29,6 +29,7 @@ from typing import Literal
 
 import numpy as np
 
+from .errors import ConfigError
 from .output import atomic_write
 
 log = logging.getLogger(__name__)
@@ -47,7 +48,7 @@ FIELD_LABELS = {"vy": "u_y [lattice]", "speed": "|u| [lattice]"}
 FRAME_BLOCK = 16  # frame sizes are multiples of this (H.264 macro blocks)
 
 
-def _colour_table(field: Field) -> np.ndarray:
+def colour_table(field: Field) -> np.ndarray:
     """256 RGB entries, lowest value first: a grey ramp for u_y (light = up, dark = down; kept
     away from white so that the light discs stand out) and viridis for the speed."""
     if field == "vy":
@@ -79,11 +80,60 @@ def field_values(velocity: np.ndarray, field: Field) -> np.ndarray:
     return np.hypot(velocity[..., 0], velocity[..., 1])
 
 
-def field_scale(values: np.ndarray, field: Field) -> float | None:
+def field_scale(values: np.ndarray, field: Field | None = None) -> float | None:
     """The colour-scale maximum of a field: max |u_y| (symmetric scale) or max |u|; None when the
     fluid is at rest, since no scale can be read from it."""
     peak = float(np.max(np.abs(values))) if values.size else 0.0
     return peak if np.isfinite(peak) and peak > 0.0 else None
+
+
+ScaleMode = Literal["global", "frame", "fixed"]
+
+
+@dataclass(frozen=True)
+class ColourScale:
+    """How the maximum of a colour scale is chosen (the option ``--colour-scale``).
+
+    ``global``: the largest value over every recorded frame of the run, one scale for a whole
+    sheet or video (the default); ``frame``: each frame its own largest value; ``fixed``: the
+    given maxima, one per shaded field (velocity, then pressure), in the units of the colour bar.
+    The maximum of a field is max |u_y| (symmetric scale), max |u| or max |p| (symmetric).
+    """
+
+    mode: ScaleMode = "global"
+    fixed: tuple[float, ...] = ()
+
+    @classmethod
+    def parse(cls, text: str, option: str = "--colour-scale") -> ColourScale:
+        """``global``, ``frame``, ``fixed:VMAX`` or ``fixed:VMAX,PMAX`` (velocity, pressure)."""
+        mode, _, rest = str(text).partition(":")
+        if mode in ("global", "frame") and not rest:
+            return cls(mode)
+        if mode == "fixed":
+            try:
+                values = tuple(float(v) for v in rest.split(","))
+            except ValueError:
+                values = ()
+            if values and len(values) <= 2 and all(np.isfinite(v) and v > 0 for v in values):
+                return cls("fixed", values)
+        raise ConfigError(f"{option} {text}: use global, frame, fixed:VMAX or fixed:VMAX,PMAX (positive maxima)")
+
+    def limits(self, values: np.ndarray, shown: list[int], field: int = 0) -> list[float | None]:
+        """The maximum for each shown frame. values: the field over every recorded frame
+        (frames, ...); shown: the indices of the frames drawn; field: 0 velocity, 1 pressure (the
+        fixed maximum it takes). None where the field is zero everywhere it is read."""
+        if self.mode == "fixed":
+            if field >= len(self.fixed):
+                raise ConfigError(f"--colour-scale fixed:{','.join(f'{v:g}' for v in self.fixed)}: give the "
+                                  "pressure maximum too, fixed:VMAX,PMAX")
+            return [self.fixed[field]] * len(shown)
+        if self.mode == "frame":
+            return [field_scale(values[i]) for i in shown]
+        return [field_scale(values)] * len(shown)
+
+
+#: The default colour scale: global over the run.
+GLOBAL_SCALE = ColourScale()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -516,7 +566,7 @@ class FrameRenderer:
         self.vmax = float(vmax) if vmax is not None else None
         x0, x1, y0, y1 = self.crop
         width, height = (x1 - x0) * self.pixels_per_node, (y1 - y0) * self.pixels_per_node
-        self.table = _colour_table(field)
+        self.table = colour_table(field)
         self.layout = FrameLayout(width, height, FIELD_LABELS[field], TextRenderer())
         self._canvas = _make_canvas(backend, width, height)
         self.backend: str = self._canvas.name

@@ -18,7 +18,7 @@ import numpy as np
 from . import checkpoint, runtime, signals
 from .errors import DivergenceError, RunError
 from .guards import GUARD_EVERY, check_quick, check_state, scene_driving
-from .output import ParticleRecorder, RunDirectory, disk_full_message, prepare_out
+from .output import ParticleRecorder, RunDirectory, atomic_write, disk_full_message, prepare_out
 from .provenance import command_line, run_provenance
 from .scene import Scene
 from .simulation import Simulation
@@ -233,7 +233,8 @@ class _Loop:
                 "vmax": self.frames.vmax if self.frames else None}
         meta = {**self.provenance, "scene": self.scene.name, "steps": self.total, "params": self.params,
                 "arch": runtime.arch_option(), "fp": runtime.precision(), "vtk_every": self.vtk_every,
-                "checkpoint_every": self.checkpoint_every, "video": bool(self.scene.video), "loop": loop}
+                "checkpoint_every": self.checkpoint_every, "video": bool(self.scene.video),
+                "video_scale": self.scene.video_scale, "loop": loop}
         with signals.held():
             checkpoint.write(self.rundir.path, self.sim, meta)
 
@@ -316,47 +317,82 @@ class _Loop:
 class FrameOutput:
     """Velocity frames (frames.npz, for the figures) and, unless turned off, animation.mp4.
 
+    The video's colour scale is the scene's ``video_scale`` (render.ColourScale): ``frame`` and
+    ``fixed:VMAX`` are known as each frame comes, so the MP4 is written as the run goes;
+    ``global`` (the default), the largest value over the whole run, is known only at its end, so
+    the MP4 is written as the run goes on a provisional scale (that of the first frame with
+    moving fluid) and, when the outputs are closed (an ok, interrupted or failed run), written
+    again from frames.npz on the global scale, replacing the first (atomically; should that
+    fail, the first stays, with a warning). Writing as the run goes keeps a finished MP4 after a
+    stop signal and makes a dying ffmpeg visible mid-run; the second pass costs the raster
+    rendering and encoding once more, small beside the steps.
+
     If ffmpeg stops (killed, crashed) the run goes on without the video: the unfinished MP4,
     which no player could open, is removed, and summary.json says why (``video_error``)."""
 
     def __init__(self, scene: Scene, sim: Simulation, path, rundir: RunDirectory, resume_step: int | None = None,
                  vmax: float | None = None):
         from .figures import FieldRecorder
-        from .render import FrameRenderer, VideoWriter
+        from .render import ColourScale, VideoWriter
 
-        self.sim, self.scene, self.rundir = sim, scene, rundir
+        self.sim, self.scene, self.rundir, self.path = sim, scene, rundir, Path(path)
         self.solid = sim.model.static_types != 0  # static solids; discs are drawn as discs
         resuming = resume_step is not None and (path / "frames.npz").exists()
         self.fields = (FieldRecorder.resume(path, resume_step) if resuming
                        else FieldRecorder(path, self.solid, scene.frame_crop))
-        self.renderer = FrameRenderer(sim.nx, sim.ny, field=scene.frame_field, crop=scene.frame_crop, vmax=vmax,
-                                      title=scene.name, periodic=(sim.model.periodic_x, sim.model.periodic_y),
-                                      ) if scene.video else None
+        self.scale = ColourScale.parse(scene.video_scale, "video_scale")
+        if self.scale.mode == "fixed":
+            vmax = self.scale.fixed[0]
+        self.renderer = self.make_renderer(vmax) if scene.video else None
         self.video = VideoWriter(path / "animation.mp4") if scene.video else None
         spec = scene.particles
         self.discs = None if spec is None else {"diameter": spec.diameter, "fixed": spec.fixed}
+        self.disc_frames: dict[int, dict] = {}  # the discs at each frame this process recorded, by step
         if resuming and self.video is not None:
-            self.render_saved(path)
+            self.render_saved(resume_step)
+
+    def make_renderer(self, vmax: float | None):
+        from .render import FrameRenderer
+
+        scene, sim = self.scene, self.sim
+        return FrameRenderer(sim.nx, sim.ny, field=scene.frame_field, crop=scene.frame_crop, vmax=vmax,
+                             title=scene.name, periodic=(sim.model.periodic_x, sim.model.periodic_y))
 
     @property
     def vmax(self) -> float | None:
-        """The video's colour scale (fixed by its first frame)."""
+        """The streamed video's colour scale (provisional with the global scale: see the class)."""
         return None if self.renderer is None else self.renderer.vmax
 
-    def render_saved(self, path) -> None:
-        """A resumed run's video: its frames so far rendered again from frames.npz and the
-        particle frames (the stopped run's MP4 may be unfinished, and cannot be appended to)."""
-        from .figures import load_particle_frames, particles_at
+    def stored_frames(self, upto: int):
+        """(velocity on the whole lattice, particles, step, time) of each frame in frames.npz up
+        to step ``upto``: the discs of this process's frames as recorded, earlier ones from the
+        particle frame nearest in particles.npz."""
+        from .figures import load_frames, load_particle_frames, particles_at
 
-        saved = load_particle_frames(path)
+        frames = load_frames(self.path)
+        saved = load_particle_frames(self.path) if self.discs is not None else None
         velocity = np.zeros((self.sim.nx, self.sim.ny, 2))
-        window = self.fields.window
-        for step, when, frame in zip(self.fields.steps, self.fields.times, self.fields.velocity):
-            velocity[window] = frame
+        ox, oy = frames.origin
+        wx, wy = frames.solid.shape
+        for i in np.flatnonzero(frames.step <= upto):
+            step = int(frames.step[i])
+            velocity[ox:ox + wx, oy:oy + wy] = frames.velocity[i]
             particles = None
             if self.discs is not None:
-                particles = particles_at(saved, step, (0, 0))
-            self.append(self.renderer.render(velocity, self.solid, particles, step, when))
+                particles = self.disc_frames.get(step) or particles_at(saved, step, (0, 0))
+            yield velocity, particles, step, float(frames.time[i])
+
+    def render_saved(self, upto: int) -> None:
+        """A resumed run's video: its frames so far rendered again from frames.npz and the
+        particle frames (the stopped run's MP4 may be unfinished, and cannot be appended to)."""
+        for velocity, particles, step, when in self.stored_frames(upto):
+            self.append(self.render(velocity, particles, step, when))
+
+    def render(self, velocity, particles, step: int, when: float):
+        """One video frame; with the ``frame`` scale on that frame's own maximum."""
+        if self.scale.mode == "frame":
+            self.renderer.vmax = None  # the renderer takes it from the frame it draws
+        return self.renderer.render(velocity, self.solid, particles, step, when)
 
     def add(self) -> None:
         sim = self.sim
@@ -368,7 +404,8 @@ class FrameOutput:
             if self.discs is not None:
                 snap = sim.particles.snapshot()
                 particles = {"x": snap["x"], "y": snap["y"], "angle": snap["angle"], **self.discs}
-            self.append(self.renderer.render(velocity, self.solid, particles, sim.step_count, time))
+                self.disc_frames[sim.step_count] = particles
+            self.append(self.render(velocity, particles, sim.step_count, time))
 
     def append(self, frame) -> None:
         try:
@@ -392,8 +429,35 @@ class FrameOutput:
         self.rundir.write_summary(video_error=message)
 
     def close(self) -> None:
-        if self.video is not None:
-            self.video.close()
+        if self.video is None:
+            return
+        self.video.close()
+        if self.scale.mode == "global" and self.video.frames:
+            try:
+                self.rewrite_on_global_scale()
+            except Exception as exc:  # noqa: BLE001 (the streamed MP4 stays)
+                log.warning("animation.mp4 keeps its first frame's colour scale: writing it on the run's "
+                            "global scale failed (%s)", str(exc).strip().splitlines()[0] if str(exc).strip() else exc)
+
+    def rewrite_on_global_scale(self) -> None:
+        """animation.mp4 again from frames.npz, on the largest value over all its frames."""
+        from .figures import load_frames
+        from .render import VideoWriter, field_scale, field_values
+
+        upto = self.sim.step_count
+        frames = load_frames(self.path)
+        vmax = field_scale(field_values(frames.velocity[frames.step <= upto], self.scene.frame_field))
+        if vmax == self.renderer.vmax:
+            return  # the provisional scale was the run's largest: the MP4 stands
+        self.renderer = self.make_renderer(vmax)
+        path = self.path / "animation.mp4"
+
+        def write(tmp: Path) -> None:
+            with VideoWriter(tmp) as video:
+                for velocity, particles, step, when in self.stored_frames(upto):
+                    video.append(self.renderer.render(velocity, self.solid, particles, step, when))
+
+        atomic_write(path, write)  # stop signals are deferred while the outputs close (run())
 
 
 def runtime_sync() -> None:

@@ -38,6 +38,7 @@ from .boundary import CouplingKind, Face, Wall, WallProfile
 from .collision import CollisionKind, CollisionParams, collision_kind
 from .errors import ConfigError
 from .fluid import FluidConfig
+from .render import ColourScale
 
 __all__ = ["CollisionKind", "CollisionParams", "CouplingKind", "Face", "Scene", "Wall", "WallProfile"]
 
@@ -86,7 +87,9 @@ class Scene:
 
     Attributes set after construction: ``frame_every`` (steps between frames of frames.npz and
     animation.mp4; 0, the default, records none), ``frame_field`` ("vy" or "speed"),
-    ``frame_crop`` ((x0, x1, y0, y1), half-open), ``video`` (False: no MP4) and ``derived`` (a
+    ``frame_crop`` ((x0, x1, y0, y1), half-open), ``video`` (False: no MP4), ``video_scale``
+    (the MP4's colour scale, see render.ColourScale: "global" over the run, the default,
+    "frame" or "fixed:VMAX" in lattice units; the CLI's --video-scale sets it) and ``derived`` (a
     dict of what the scene derives from its Params, e.g. its lattice values at a scale and its
     dimensionless groups; params.json records it under ``derived``).
     """
@@ -138,6 +141,8 @@ class Scene:
         self.frame_field = "vy"  # background of the frames: "vy" (vertical velocity) or "speed"
         self.frame_crop: tuple | None = None  # (x0, x1, y0, y1) window of the frames, half-open; None: all
         self.video = True  # write animation.mp4 (the CLI's --no-video turns it off)
+        # the MP4's colour scale: "global" (over the run), "frame" or "fixed:VMAX" (lattice units)
+        self.video_scale = "global"
         self.derived: dict = {}  # values derived from the Params, recorded in params.json
 
     # -- particles -------------------------------------------------------------------
@@ -229,6 +234,7 @@ class Scene:
             raise ConfigError(f"output_every={self.output_every} must be >= 1")
         if self.frame_every < 0:
             raise ConfigError(f"frame_every={self.frame_every} must be >= 0 (0: no frames)")
+        ColourScale.parse(self.video_scale, "video_scale")
         if not (math.isfinite(self.time_step) and self.time_step > 0):
             raise ConfigError(f"time_step={self.time_step} must be a positive number of seconds per step")
 

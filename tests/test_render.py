@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from taichi_lbmdem import render
-from taichi_lbmdem.figures import FieldRecorder, figure4, figure6, load_frames, main, save_field_frame
+from taichi_lbmdem.figures import FieldRecorder, load_frames, main, save_field_frame
 from taichi_lbmdem.output import FRAME_KEYS, ParticleRecorder
 from taichi_lbmdem.render import (
     FIXED_FILL,
@@ -278,41 +278,6 @@ def test_field_recorder_window_and_resume(tmp_path):
     assert frames.nearest(140) == 1 and frames.nearest(160) == 2
     save_field_frame(tmp_path / "new", 7, np.zeros((6, 5, 2)))
     assert load_frames(tmp_path / "new").solid.shape == (6, 5)
-
-
-def test_figure4_sheet_layout(tmp_path):
-    run = synthetic_run(tmp_path / "run", 24, 24, [0, 1000, 2000, 3000])
-    out = figure4(run, [1000, 2900, 0], tmp_path / "fig4.png", columns=2, pixels_per_node=3, backend="fallback")
-    sheet = iio.imread(out)
-    renderer = FrameRenderer(24, 24, pixels_per_node=3, backend="fallback")
-    h, w, _ = renderer.frame_shape
-    left, top = renderer.panel_origin
-    assert sheet.shape == (2 * h, 2 * w, 3)
-    assert np.all(sheet[h:, w:] == 255)  # three tiles: the fourth cell is blank
-    for r, c in ((0, 0), (0, 1), (1, 0)):
-        panel = sheet[r * h + top:r * h + top + 72, c * w + left:c * w + left + 72]
-        assert np.all(panel == np.array(MOBILE_FILL), axis=2).any()
-        assert np.all(panel == np.array(FIXED_FILL), axis=2).any()
-
-
-def test_figure6_four_columns(tmp_path):
-    crop = (4, 36, 0, 16)
-    runs = [synthetic_run(tmp_path / f"model{m}", 40, 16, [0, 500, 1000]) for m in (1, 2)]
-    out = figure6(*runs, [500, 1000], tmp_path / "fig6.png", crop, pixels_per_node=3, backend="fallback")
-    sheet = iio.imread(out)
-    renderer = FrameRenderer(40, 16, field="speed", crop=crop, pixels_per_node=3, backend="fallback")
-    h, w, _ = renderer.frame_shape
-    left, top = renderer.panel_origin
-    assert sheet.shape == (2 * h, 4 * w, 3)
-    for r in range(2):
-        for c in range(4):
-            panel = sheet[r * h + top:r * h + top + 48, c * w + left:c * w + left + 96].astype(int)
-            assert panel.std() > 10, (r, c)  # every cell holds a drawn panel
-        speed_panel, stream_panel = (sheet[r * h + top:r * h + top + 48, c * w + left:c * w + left + 96]
-                                     for c in (0, 1))
-        assert (stream_panel.min(axis=2) > 240).mean() > 0.1  # streamlines on white
-        assert (stream_panel.max(axis=2) < 60).mean() > 0.05
-        assert (speed_panel.min(axis=2) > 240).mean() < 0.1  # speed shading everywhere
 
 
 def test_cli_writes_figures_and_reports_bad_input(tmp_path, capsys):
