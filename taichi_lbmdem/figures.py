@@ -14,6 +14,10 @@ Command line::
 
     python -m taichi_lbmdem.figures fig4 RUN_DIR --steps 1000,7000,10000 --out assets/fig4.png
     python -m taichi_lbmdem.figures fig6 RUN1 RUN2 --steps 5000,17000,22000,27000 --out assets/fig6.png
+        [--colour-scale global|shown|frame|fixed:VMAX[,PMAX]] [--field velocity|pressure|both] [--strict]
+
+The sheets are matplotlib figures, PNG, PDF or SVG by the suffix of --out, with axes in nodes
+or in the run's units (params.json ``units``: ``dx`` metres per node, ``dt`` seconds per step).
     python -m taichi_lbmdem.figures sweep SWEEP_DIR [--out FILE.png|.pdf|.svg] [--final KEY]
 """
 
@@ -485,8 +489,9 @@ class Sheet:
         from matplotlib.figure import Figure
 
         x0, x1, y0, y1 = run.crop
-        height = PANEL_INCHES * (y1 - y0) / (x1 - x0)
-        figure = Figure(figsize=(PANEL_INCHES * columns + 1.6, (height + 0.55) * rows + 0.4), layout="constrained")
+        # a panel gets about 0.85 of its share of the width beside the tick labels and colour bars
+        height = 0.85 * PANEL_INCHES * (y1 - y0) / (x1 - x0)
+        figure = Figure(figsize=(PANEL_INCHES * columns + 1.6, (height + 0.35) * rows + 0.45), layout="constrained")
         axes = figure.subplots(rows, columns, squeeze=False, sharex=True, sharey=True)
         # the raster resolution: pixels_per_node pixels per node (at least 150 dpi)
         return cls(figure, axes, max(150.0, pixels_per_node * (x1 - x0) / PANEL_INCHES), {})
@@ -512,6 +517,11 @@ class Sheet:
                 ax.label_outer()
             else:
                 ax.set_visible(False)
+        for column in self.axes.T:  # the x axis under the lowest panel of each column, also above an empty cell
+            shown = [ax for ax in column if ax.get_visible()]
+            if shown and shown[-1] is not column[-1]:
+                shown[-1].tick_params(labelbottom=True)
+                shown[-1].set_xlabel(self.axes[-1, 0].get_xlabel())  # the first cell of the last row has a panel
         out.parent.mkdir(parents=True, exist_ok=True)
         atomic_write(out, lambda tmp: self.figure.savefig(tmp, format=fmt, dpi=self.dpi))
         return out
@@ -728,9 +738,10 @@ def make_parser() -> argparse.ArgumentParser:
                         help="raster resolution of the shaded field: pixels per node (at least 150 dpi)")
     common.add_argument("--backend", default="auto", choices=["auto", "ggui", "fallback"],
                         help="no effect: the sheets are drawn by matplotlib (accepted for older command lines)")
-    common.add_argument("--colour-scale", default="global", metavar="global|frame|fixed:VMAX[,PMAX]",
-                        help="colour-scale maxima: global over the run's recorded frames (default), each frame "
-                             "its own, or fixed (velocity, pressure; in the colour bar's units)")
+    common.add_argument("--colour-scale", default="global", metavar="global|shown|frame|fixed:VMAX[,PMAX]",
+                        help="colour-scale maxima: global over the run's recorded frames (default), over the "
+                             "shown frames, each frame its own, or fixed (velocity, pressure; in the colour bar's "
+                             "units)")
     common.add_argument("--field", default="velocity", choices=SHEET_FIELDS,
                         help="what the panels shade: the velocity (default), the pressure, or both side by side")
     common.add_argument("--strict", action="store_true",

@@ -87,7 +87,7 @@ def field_scale(values: np.ndarray, field: Field | None = None) -> float | None:
     return peak if np.isfinite(peak) and peak > 0.0 else None
 
 
-ScaleMode = Literal["global", "frame", "fixed"]
+ScaleMode = Literal["global", "shown", "frame", "fixed"]
 
 
 @dataclass(frozen=True)
@@ -95,8 +95,9 @@ class ColourScale:
     """How the maximum of a colour scale is chosen (the option ``--colour-scale``).
 
     ``global``: the largest value over every recorded frame of the run, one scale for a whole
-    sheet or video (the default); ``frame``: each frame its own largest value; ``fixed``: the
-    given maxima, one per shaded field (velocity, then pressure), in the units of the colour bar.
+    sheet or video (the default); ``shown``: the largest over the frames a sheet shows;
+    ``frame``: each frame its own largest value; ``fixed``: the given maxima, one per shaded
+    field (velocity, then pressure), in the units of the colour bar.
     The maximum of a field is max |u_y| (symmetric scale), max |u| or max |p| (symmetric).
     """
 
@@ -105,9 +106,9 @@ class ColourScale:
 
     @classmethod
     def parse(cls, text: str, option: str = "--colour-scale") -> ColourScale:
-        """``global``, ``frame``, ``fixed:VMAX`` or ``fixed:VMAX,PMAX`` (velocity, pressure)."""
+        """``global``, ``shown``, ``frame``, ``fixed:VMAX`` or ``fixed:VMAX,PMAX`` (velocity, pressure)."""
         mode, _, rest = str(text).partition(":")
-        if mode in ("global", "frame") and not rest:
+        if mode in ("global", "shown", "frame") and not rest:
             return cls(mode)
         if mode == "fixed":
             try:
@@ -116,7 +117,7 @@ class ColourScale:
                 values = ()
             if values and len(values) <= 2 and all(np.isfinite(v) and v > 0 for v in values):
                 return cls("fixed", values)
-        raise ConfigError(f"{option} {text}: use global, frame, fixed:VMAX or fixed:VMAX,PMAX (positive maxima)")
+        raise ConfigError(f"{option} {text}: use global, shown, frame, fixed:VMAX or fixed:VMAX,PMAX (positive maxima)")
 
     def limits(self, values: np.ndarray, shown: list[int], field: int = 0) -> list[float | None]:
         """The maximum for each shown frame. values: the field over every recorded frame
@@ -129,6 +130,8 @@ class ColourScale:
             return [self.fixed[field]] * len(shown)
         if self.mode == "frame":
             return [field_scale(values[i]) for i in shown]
+        if self.mode == "shown":
+            return [field_scale(values[shown])] * len(shown)
         return [field_scale(values)] * len(shown)
 
 

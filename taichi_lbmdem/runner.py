@@ -319,7 +319,8 @@ class FrameOutput:
 
     The video's colour scale is the scene's ``video_scale`` (render.ColourScale): ``frame`` and
     ``fixed:VMAX`` are known as each frame comes, so the MP4 is written as the run goes;
-    ``global`` (the default), the largest value over the whole run, is known only at its end, so
+    ``global`` (the default; ``shown`` is the same, a video showing every frame), the largest
+    value over the whole run, is known only at its end, so
     the MP4 is written as the run goes on a provisional scale (that of the first frame with
     moving fluid) and, when the outputs are closed (an ok, interrupted or failed run), written
     again from frames.npz on the global scale, replacing the first (atomically; should that
@@ -432,7 +433,7 @@ class FrameOutput:
         if self.video is None:
             return
         self.video.close()
-        if self.scale.mode == "global" and self.video.frames:
+        if self.scale.mode in ("global", "shown") and self.video.frames:  # a video shows every frame
             try:
                 self.rewrite_on_global_scale()
             except Exception as exc:  # noqa: BLE001 (the streamed MP4 stays)

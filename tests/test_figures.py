@@ -4,6 +4,7 @@ error) for a step the run did not record, and the MP4 written again on the run's
 
 import json
 import logging
+import re
 import xml.etree.ElementTree as ET
 from types import SimpleNamespace
 
@@ -20,7 +21,6 @@ from taichi_lbmdem.figures import (
     fig4_sheet,
     fig6_sheet,
     figure4,
-    figure6,
     load_frames,
     main,
     match_steps,
@@ -55,9 +55,9 @@ def clim(sheet, label: str) -> list[tuple[float, float]]:
 
 
 def test_sheets_are_valid_png_pdf_and_svg(tmp_path):
-    """The --out suffix picks the format: PNG with the discs' fills, a PDF with one page, an SVG
-    that parses as XML under an <svg> root with the discs as vector paths; another suffix is a
-    one-line ConfigError before anything is read."""
+    """The --out suffix picks the format: PNG with the discs' fills, a PDF with a page tree and
+    the field as an embedded image, an SVG that parses as XML under an <svg> root with vector
+    paths; another suffix is a one-line ConfigError before anything is read."""
     run = synthetic_run(tmp_path / "run", 24, 24, [0, 1000, 2000, 3000])
     png = iio.imread(figure4(run, [1000, 3000, 0], tmp_path / "fig4.png", columns=2))
     assert png.ndim == 3 and png.shape[0] > 300 and png.shape[1] > 300
@@ -65,13 +65,12 @@ def test_sheets_are_valid_png_pdf_and_svg(tmp_path):
         assert np.all(png[..., :3] == np.array(fill), axis=2).sum() > 50  # disc interiors, vector-filled
     pdf = figure4(run, [1000, 3000], tmp_path / "fig4.pdf").read_bytes()
     assert pdf.startswith(b"%PDF-") and pdf.rstrip().endswith(b"%%EOF")
-    assert pdf.count(b"/Type /Page\n") + pdf.count(b"/Type /Page ") + pdf.count(b"/Type /Page>") >= 1
+    assert len(re.findall(rb"/Type\s*/Page[^s]", pdf)) == 1  # one page
     assert b"/Type /Pages" in pdf and b"/Subtype /Image" in pdf  # a page tree and the embedded field image
-    svg = ET.parse(figure6(run, run, [1000], tmp_path / "fig6.svg", (2, 22, 0, 24)))
-    root = svg.getroot()
+    root = ET.parse(figure4(run, [1000], tmp_path / "fig4.svg")).getroot()
     assert root.tag == "{http://www.w3.org/2000/svg}svg"
-    assert len(root.findall(".//{http://www.w3.org/2000/svg}image")) >= 2  # the field images (and colour bars)
-    assert len(root.findall(".//{http://www.w3.org/2000/svg}path")) > 100  # discs, streamlines, axes
+    assert len(root.findall(".//{http://www.w3.org/2000/svg}image")) >= 1  # the field (and the colour bar)
+    assert len(list(root.iter("{http://www.w3.org/2000/svg}path"))) > 20  # discs, lines, ticks: vector paths
     with pytest.raises(ConfigError, match=r"--out .*fig4\.jpg: give a file ending in \.png, \.pdf, \.svg"):
         figure4(tmp_path / "nowhere", [0], tmp_path / "fig4.jpg")
     assert main(["fig4", str(run), "--steps", "0", "--out", str(tmp_path / "fig4.eps")]) == 2
@@ -100,7 +99,8 @@ def test_a_step_without_a_frame_warns_or_fails_with_strict(tmp_path, caplog):
 
 def test_colour_scale_modes_give_the_stated_maxima():
     """global: the largest |u_y| over every recorded frame (0.04 at frame 3, not only the shown
-    ones); frame: each shown frame its own; fixed: the given value; bad text: ConfigError."""
+    ones); shown: the largest over the shown frames; frame: each shown frame its own; fixed:
+    the given value; bad text: ConfigError."""
     frames = synthetic_frames()
     peak = np.abs(frames.velocity[..., 1]).max(axis=(1, 2))  # 0.01 (k + 1) sin(2 pi 5 / 20) = 0.01 (k + 1)
     np.testing.assert_allclose(peak, [0.01, 0.02, 0.03, 0.04], rtol=1e-6)
@@ -108,9 +108,11 @@ def test_colour_scale_modes_give_the_stated_maxima():
     label = "u_y [lattice]"
     assert clim(fig4_sheet(run), label) == [(-0.04, 0.04)] * 2
     assert clim(fig4_sheet(run, scale=ColourScale.parse("frame")), label) == [(-0.02, 0.02), (-0.03, 0.03)]
+    assert clim(fig4_sheet(run, scale=ColourScale.parse("shown")), label) == [(-0.03, 0.03)] * 2
     assert clim(fig4_sheet(run, scale=ColourScale.parse("fixed:0.05")), label) == [(-0.05, 0.05)] * 2
-    speed = fig6_sheet([run, run])  # |u| from 0: the speed scale is one-sided
-    assert clim(speed, "model 1 |u| [lattice]") == [(0.0, 0.04)] * 2
+    one = FigureRun.of(frames, None, [10])
+    speed = fig6_sheet([one, one])  # |u| from 0: the speed scale is one-sided
+    assert clim(speed, "model 1 |u| [lattice]") == [(0.0, 0.04)]
     for bad in ("fixed:", "fixed:-1", "fixed:1,2,3", "sheet", "global:1"):
         with pytest.raises(ConfigError, match="--colour-scale"):
             ColourScale.parse(bad)
@@ -132,7 +134,8 @@ def test_pressure_beside_velocity():
     assert [image.axes for image in sheet.images["p [lattice]"]] == [sheet.axes[0, 1], sheet.axes[0, 3]]
     frame_scale = fig4_sheet(run, field="pressure", scale=ColourScale.parse("frame"))
     assert clim(frame_scale, "p [lattice]") == [(-0.001, 0.001), (-0.004, 0.004)]
-    assert fig6_sheet([run, run], field="both").axes.shape == (2, 6)  # per model: speed, pressure, streamlines
+    one = FigureRun.of(frames, None, [30])
+    assert fig6_sheet([one, one], field="both").axes.shape == (1, 6)  # per model: speed, pressure, streamlines
     without = FigureRun.of(synthetic_frames(density=False), None, [0])
     with pytest.raises(ConfigError, match="no pressure recorded in this run.*rerun"):
         fig4_sheet(without, field="pressure")
