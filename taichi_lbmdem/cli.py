@@ -174,6 +174,10 @@ def check_counts(args) -> None:
         raise ConfigError(f"--vtk-every {args.vtk_every} must be >= 0 (0: no ParaView files)")
     if args.checkpoint_every is not None and args.checkpoint_every < 0:
         raise ConfigError(f"--checkpoint-every {args.checkpoint_every} must be >= 0 (0: no checkpoints)")
+    if args.video_scale is not None:
+        from .render import ColourScale
+
+        ColourScale.parse(args.video_scale, "--video-scale")
 
 
 def _report(name: str, summary: dict, out: str) -> int:

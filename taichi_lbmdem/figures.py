@@ -485,29 +485,33 @@ class Sheet:
     images: dict[str, list]
 
     @classmethod
-    def make(cls, run: FigureRun, rows: int, columns: int, pixels_per_node: int) -> Sheet:
+    def make(cls, run: FigureRun, rows: int, columns: int, pixels_per_node: int, bars_below: bool = False) -> Sheet:
+        """bars_below: room for colour bars under the panels rather than beside them."""
         from matplotlib.figure import Figure
 
         x0, x1, y0, y1 = run.crop
-        # a panel gets about 0.85 of its share of the width beside the tick labels and colour bars
-        height = 0.85 * PANEL_INCHES * (y1 - y0) / (x1 - x0)
-        figure = Figure(figsize=(PANEL_INCHES * columns + 1.6, (height + 0.35) * rows + 0.45), layout="constrained")
+        # a panel gets about 0.85 of its share of the width beside tick labels and colour bars
+        height = (0.95 if bars_below else 0.85) * PANEL_INCHES * (y1 - y0) / (x1 - x0)
+        size = ((PANEL_INCHES * columns + 0.6, (height + 0.35) * rows + 1.1) if bars_below
+                else (PANEL_INCHES * columns + 1.6, (height + 0.35) * rows + 0.45))
+        figure = Figure(figsize=size, layout="constrained")
         axes = figure.subplots(rows, columns, squeeze=False, sharex=True, sharey=True)
         # the raster resolution: pixels_per_node pixels per node (at least 150 dpi)
         return cls(figure, axes, max(150.0, pixels_per_node * (x1 - x0) / PANEL_INCHES), {})
 
-    def shade(self, panels: list[tuple], run: FigureRun, scale: ColourScale, quantity: str, label: str) -> None:
+    def shade(self, panels: list[tuple], run: FigureRun, scale: ColourScale, quantity: str, label: str,
+              location: str = "right") -> None:
         """Shade ``panels``, (axes, chosen frame k), of one run and quantity: one colour bar for
-        them, or one each with ``--colour-scale frame``."""
+        them, or one each with ``--colour-scale frame``; ``location``: the bars' side."""
         values = run.values(quantity)
         limits = scale.limits(values, [run.indices[k] for _, k in panels], 1 if quantity == "pressure" else 0)
         images = [_shade(ax, run, values[run.indices[k]], vmax, quantity) for (ax, k), vmax in zip(panels, limits)]
         self.images[label] = images
         if scale.mode == "frame":
             for (ax, _), image in zip(panels, images):
-                self.figure.colorbar(image, ax=ax, label=label, shrink=0.9)
+                self.figure.colorbar(image, ax=ax, label=label, shrink=0.9, location=location)
         else:
-            self.figure.colorbar(images[0], ax=[ax for ax, _ in panels], label=label, shrink=0.8)
+            self.figure.colorbar(images[0], ax=[ax for ax, _ in panels], label=label, shrink=0.8, location=location)
 
     def write(self, out: str | os.PathLike) -> Path:
         out = Path(out)
@@ -585,7 +589,7 @@ def fig6_sheet(runs: list[FigureRun], *, pixels_per_node: int = 4, field: str = 
     for run in runs[1:]:
         run.quantities("speed", field)
     group = len(quantities) + 1  # the shaded panels, then the streamlines
-    sheet = Sheet.make(runs[0], len(runs[0].indices), len(runs) * group, pixels_per_node)
+    sheet = Sheet.make(runs[0], len(runs[0].indices), len(runs) * group, pixels_per_node, bars_below=True)
     for m, run in enumerate(runs):
         panels: dict[str, list] = {q: [] for q in quantities}
         for k in range(len(run.indices)):
@@ -600,7 +604,8 @@ def fig6_sheet(runs: list[FigureRun], *, pixels_per_node: int = 4, field: str = 
             _streamlines(ax, run, k)
             _frame_axes(ax, run, f"model {m + 1} streamlines, step {step}")
         for quantity in quantities:
-            sheet.shade(panels[quantity], run, scale, quantity, f"model {m + 1} {run.display.label(quantity)}")
+            sheet.shade(panels[quantity], run, scale, quantity, f"model {m + 1} {run.display.label(quantity)}",
+                        location="bottom")  # under its column, not between a model's panels
     _scale_bar(sheet.axes[0, 0], runs[0])
     return sheet
 

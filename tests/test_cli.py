@@ -58,6 +58,7 @@ def test_poiseuille_run_directory(tmp_path, capsys):
         (["--threads", "0"], ["--threads 0", "at least 1"]),
         (["--threads", "-1"], ["--threads -1", "at least 1"]),
         (["--vtk-every", "-1"], ["--vtk-every"]),
+        (["--video-scale", "fixed:0"], ["--video-scale fixed:0", "global, shown, frame, fixed:VMAX"]),
         (["--set", "collision=lbgk"], ["collision='lbgk'", "bgk, trt, mrt"]),
         (["--set", "collision=trt", "--set", "tau=0.5"], ["tau=0.5", "> 0.5"]),
     ],

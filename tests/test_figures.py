@@ -54,6 +54,21 @@ def clim(sheet, label: str) -> list[tuple[float, float]]:
     return [tuple(round(v, 6) for v in image.get_clim()) for image in sheet.images[label]]  # float32 fields
 
 
+def assert_pdf_structure(pdf: bytes) -> None:
+    """A PDF whose cross-reference table (startxref -> xref) gives, for every object in use, the
+    byte offset where "N 0 obj" begins (PDF 32000-1, 7.5.4), with a trailer naming its /Root."""
+    assert pdf.startswith(b"%PDF-") and pdf.rstrip().endswith(b"%%EOF")
+    start = int(re.findall(rb"startxref\s+(\d+)", pdf)[-1])
+    assert pdf[start:start + 4] == b"xref"
+    first, count = (int(v) for v in pdf[start:].split(b"\n")[1].split())
+    entries = pdf[start:].split(b"\n")[2:2 + count]
+    used = [(first + n, int(e[:10])) for n, e in enumerate(entries) if e[17:18] == b"n"]
+    assert len(used) > 5
+    for number, offset in used:
+        assert pdf[offset:].startswith(f"{number} 0 obj".encode()), (number, offset)
+    assert b"/Root" in pdf[start:]
+
+
 def test_sheets_are_valid_png_pdf_and_svg(tmp_path):
     """The --out suffix picks the format: PNG with the discs' fills, a PDF with a page tree and
     the field as an embedded image, an SVG that parses as XML under an <svg> root with vector
@@ -64,7 +79,7 @@ def test_sheets_are_valid_png_pdf_and_svg(tmp_path):
     for fill in (MOBILE_FILL, FIXED_FILL):
         assert np.all(png[..., :3] == np.array(fill), axis=2).sum() > 50  # disc interiors, vector-filled
     pdf = figure4(run, [1000, 3000], tmp_path / "fig4.pdf").read_bytes()
-    assert pdf.startswith(b"%PDF-") and pdf.rstrip().endswith(b"%%EOF")
+    assert_pdf_structure(pdf)
     assert len(re.findall(rb"/Type\s*/Page[^s]", pdf)) == 1  # one page
     assert b"/Type /Pages" in pdf and b"/Subtype /Image" in pdf  # a page tree and the embedded field image
     root = ET.parse(figure4(run, [1000], tmp_path / "fig4.svg")).getroot()
