@@ -201,13 +201,14 @@ class AcceleratingChannel:
         return velocity
 
 
-@pytest.mark.parametrize("mode", ["global", "frame"])
+@pytest.mark.parametrize("mode", ["global", "frame", "fixed:0.005"])
 def test_video_on_the_run_global_colour_scale(tmp_path, mode):
     """A channel accelerating from rest: the first moving frame's speed is a tenth of the last
     one's. With video_scale "global" the MP4 is written again at the end on the run's largest
     speed: its frame 1 matches that frame rendered on the global scale (mean |difference| under
-    3 of 255 after H.264) and not on the first frame's own scale (what the video used to show,
-    saturating later); with "frame" every frame is on its own scale."""
+    3 of 255 after H.264; 0.75-1.1 measured) and not (over 6; 7.8-18 measured) on the first
+    frame's own scale (what the video used to show, saturating later) or on 0.005; with "frame"
+    every frame is on its own scale, with "fixed:0.005" on 0.005."""
     from taichi_lbmdem.output import RunDirectory
     from taichi_lbmdem.runner import FrameOutput
     from taichi_lbmdem.scene import Scene
@@ -237,9 +238,8 @@ def test_video_on_the_run_global_colour_scale(tmp_path, mode):
 
     video = decoded[1].reshape(rendered(1.0).shape).astype(float)
     assert meta["size"] == (video.shape[1], video.shape[0])
-    own, whole = np.abs(video - rendered(float(speed[1]))).mean(), np.abs(video - rendered(float(speed.max()))).mean()
-    if mode == "global":
-        assert whole < 3.0 < 10.0 < own, (whole, own)
-    else:
-        assert own < 3.0 < 10.0 < whole, (whole, own)
+    scales = {"frame": float(speed[1]), "global": float(speed.max()), "fixed:0.005": 0.005}  # 0.002, 0.02, 0.005
+    differences = {m: np.abs(video - rendered(vmax)).mean() for m, vmax in scales.items()}
+    assert differences[mode] < 3.0, differences
+    assert all(d > 6.0 for m, d in differences.items() if m != mode), differences  # measured 7.8 to 18
     assert not list(rundir.path.glob("*.tmp*"))
