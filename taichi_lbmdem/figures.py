@@ -500,9 +500,10 @@ class Sheet:
         return cls(figure, axes, max(150.0, pixels_per_node * (x1 - x0) / PANEL_INCHES), {})
 
     def shade(self, panels: list[tuple], run: FigureRun, scale: ColourScale, quantity: str, label: str,
-              location: str = "right") -> None:
+              location: str = "right", beside: list | None = None) -> None:
         """Shade ``panels``, (axes, chosen frame k), of one run and quantity: one colour bar for
-        them, or one each with ``--colour-scale frame``; ``location``: the bars' side."""
+        them, or one each with ``--colour-scale frame``; ``location``: the bars' side; beside:
+        the axes the one bar is placed by (default the panels')."""
         values = run.values(quantity)
         limits = scale.limits(values, [run.indices[k] for _, k in panels], 1 if quantity == "pressure" else 0)
         images = [_shade(ax, run, values[run.indices[k]], vmax, quantity) for (ax, k), vmax in zip(panels, limits)]
@@ -511,7 +512,8 @@ class Sheet:
             for (ax, _), image in zip(panels, images):
                 self.figure.colorbar(image, ax=ax, label=label, shrink=0.9, location=location)
         else:
-            self.figure.colorbar(images[0], ax=[ax for ax, _ in panels], label=label, shrink=0.8, location=location)
+            beside = beside or [ax for ax, _ in panels]
+            self.figure.colorbar(images[0], ax=beside, label=label, shrink=0.8, location=location)
 
     def write(self, out: str | os.PathLike) -> Path:
         out = Path(out)
@@ -563,8 +565,8 @@ def fig4_sheet(run: FigureRun, *, columns: int = 4, pixels_per_node: int = 4, fi
             panels[quantity].append((ax, k))
             _draw_discs(ax, run.discs(k), run.display.length)
             _frame_axes(ax, run, f"step {step}, {when}" + ("  (p)" if len(quantities) > 1 and n else ""))
-    for quantity in quantities:
-        sheet.shade(panels[quantity], run, scale, quantity, run.display.label(quantity))
+    for quantity in quantities:  # the bars right of the whole sheet, not between interleaved columns
+        sheet.shade(panels[quantity], run, scale, quantity, run.display.label(quantity), beside=list(sheet.axes.flat))
     _scale_bar(sheet.axes[0, 0], run)
     return sheet
 
