@@ -204,10 +204,12 @@ def figure_format(out: str | os.PathLike) -> str:
 @dataclass(frozen=True)
 class RunUnits:
     """The physical units of a run directory: params.json's ``units`` block, ``dx`` (metres per
-    node) and ``dt`` (seconds per step); None where absent (lattice units)."""
+    node), ``dt`` (seconds per step) and ``rho`` (the fluid's density, kg/m^3); None where
+    absent (lattice units)."""
 
     dx: float | None = None
     dt: float | None = None
+    rho: float | None = None
 
     @classmethod
     def of(cls, run_dir: str | os.PathLike) -> RunUnits:
@@ -221,7 +223,7 @@ class RunUnits:
             ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
             return float(value) if ok else None
 
-        return cls(positive("dx"), positive("dt"))
+        return cls(positive("dx"), positive("dt"), positive("rho"))
 
 
 NO_UNITS = RunUnits()  # lattice units
@@ -249,8 +251,8 @@ class Display:
     length_unit: str  # "nodes", "m", "mm" or "um" (micro sign)
     velocity: float
     velocity_unit: str  # "lattice", "m/s", "mm/s", ...
-    pressure: float  # p / rho_0: lattice p (rho_0 = 1) times (dx / dt)^2
-    pressure_unit: str  # "lattice" or "m^2/s^2" (superscript two)
+    pressure: float  # lattice p times rho (dx / dt)^2 [Pa], or times (dx / dt)^2 (p / rho_0) without rho
+    pressure_unit: str  # "lattice", "Pa" or "m^2/s^2" (superscript two: p / rho_0)
     dt: float | None  # seconds per step; None: the frames' own time
 
     @classmethod
@@ -264,7 +266,9 @@ class Display:
             return cls(length, length_unit, 1.0, "lattice", 1.0, "lattice", None)
         c = units.dx / units.dt  # metres per second per lattice speed
         to_shown, velocity_unit = _prefixed(0.01 * c, "m/s")  # 0.01: a typical lattice speed
-        return cls(length, length_unit, c * to_shown, velocity_unit, c * c, "m\u00b2/s\u00b2", units.dt)
+        if units.rho is None:
+            return cls(length, length_unit, c * to_shown, velocity_unit, c * c, "m\u00b2/s\u00b2", units.dt)
+        return cls(length, length_unit, c * to_shown, velocity_unit, units.rho * c * c, "Pa", units.dt)
 
     def time(self, step: int, recorded: float) -> str:
         """The panel's time: step x dt in (prefixed) seconds, else the recorded time."""
@@ -276,7 +280,9 @@ class Display:
     def label(self, quantity: str) -> str:
         """The colour bar's label of u_y, |u| or p."""
         if quantity == "pressure":
-            return "p [lattice]" if self.pressure_unit == "lattice" else f"p/\u03c1\u2080 [{self.pressure_unit}]"
+            if self.pressure_unit in ("lattice", "Pa"):
+                return f"p [{self.pressure_unit}]"
+            return f"p/\u03c1\u2080 [{self.pressure_unit}]"
         return f"{FIELD_LABELS[quantity].split(' ')[0]} [{self.velocity_unit}]"
 
 

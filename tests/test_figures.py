@@ -160,7 +160,9 @@ def test_axes_in_physical_units(tmp_path):
     """With params.json units dx = 0.1 mm per node and dt = 0.1 ms per step: x, y in mm
     (node i at i dx, so 24 nodes span -0.05..2.35 mm), a 0.2 mm scale bar (the round length
     below a fifth of 2.4 mm), u_y in mm/s (1 lattice speed = dx/dt = 1 m/s) and t = step x dt;
-    without units, or with null ones, lattice units."""
+    without units, or with null ones, lattice units. The pressure: with rho = 1000 kg/m^3,
+    p = 0.004 lattice is 0.004 x 1000 x (1 m/s)^2 = 4 Pa; without rho, p/rho_0 in m^2/s^2;
+    without dt, lattice units."""
     run_dir = synthetic_run(tmp_path / "run", 24, 24, [0, 1000])
     (run_dir / "params.json").write_text(json.dumps({"units": {"dx": 1e-4, "dt": 1e-4}}))
     run = FigureRun.open(run_dir, [1000])
@@ -181,6 +183,13 @@ def test_axes_in_physical_units(tmp_path):
         assert ax.get_xlabel() == "x [nodes]" and ax.get_title() == "step 1000, t = 100"
     (run_dir / "params.json").unlink()
     assert RunUnits.of(run_dir) == RunUnits()
+    # pressure: p [Pa] = p_lattice rho (dx/dt)^2 with the block's rho, p/rho_0 [m^2/s^2] without it
+    frames = synthetic_frames()  # max |p| = 0.004 lattice
+    for units, label, peak in ((RunUnits(1e-4, 1e-4, 1000.0), "p [Pa]", 4.0),
+                               (RunUnits(1e-4, 1e-4), "p/\u03c1\u2080 [m\u00b2/s\u00b2]", 0.004),
+                               (RunUnits(1e-4), "p [lattice]", 0.004)):
+        sheet = fig4_sheet(FigureRun.of(frames, None, [30], units=units), field="pressure")
+        np.testing.assert_allclose(sheet.images[label][0].get_clim(), (-peak, peak), rtol=1e-5)  # float32 rho - 1
 
 
 class AcceleratingChannel:
