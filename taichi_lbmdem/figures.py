@@ -499,7 +499,7 @@ class Sheet:
         # a panel gets about 0.85 of its share of the width beside tick labels and colour bars
         height = (0.95 if bars_below else 0.85) * PANEL_INCHES * (y1 - y0) / (x1 - x0)
         size = ((PANEL_INCHES * columns + 0.6, (height + 0.35) * rows + 1.1) if bars_below
-                else (PANEL_INCHES * columns + 1.6, (height + 0.35) * rows + 0.45))
+                else (PANEL_INCHES * columns + 1.6, (height + 0.35) * rows + 0.6))
         figure = Figure(figsize=size, layout="constrained")
         axes = figure.subplots(rows, columns, squeeze=False, sharex=True, sharey=True)
         # the raster resolution: pixels_per_node pixels per node (at least 150 dpi)
