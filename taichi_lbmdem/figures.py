@@ -1,11 +1,14 @@
 """The paper's figures 4 and 6 from saved run directories, the field recorder that feeds them, and
 the ensemble figure of a sweep directory (taichi_lbmdem.sweep).
 
-``frames.npz`` in a run directory, rewritten atomically at every saved frame (like
-``particles.npz``, see :mod:`taichi_lbmdem.output`):
+``frames.h5`` in a run directory, appended to at every saved frame and readable while the run
+goes (taichi_lbmdem.store), exported to ``frames.npz`` with the same arrays when the run ends:
 
 - ``step`` (frames,) int64 and ``time`` (frames,) float64;
 - ``velocity`` (frames, wx, wy, 2) float32: the fluid velocity on the saved window, lattice units;
+- ``density`` (frames, wx, wy) float32: the fluid density rho there, lattice units (the sheets'
+  pressure is p = (rho - 1) / 3); every run records it, but the files of run directories written
+  before it was recorded (and of such runs resumed since) have none;
 - ``solid`` (wx, wy) bool: the solid nodes of the window;
 - ``origin`` (2,) int64: the lattice node (x, y) of the window's first node (0, 0 when whole);
 - ``grid`` (2,) int64: the full lattice size (nx, ny).
@@ -51,9 +54,11 @@ from .render import (
     field_values,
     resolve_crop,
 )
+from .store import Recorder, read_saved, saved_path
 
 log = logging.getLogger(__name__)
 
+FRAMES_STEM, PARTICLES_STEM = "frames", "particles"
 FRAMES_FILE = "frames.npz"
 PARTICLES_FILE = "particles.npz"
 FIG6_CROP: Crop = (80, 185, 0, 100)
@@ -64,70 +69,84 @@ FIG6_CROP: Crop = (80, 185, 0, 100)
 
 
 class FieldRecorder:
-    """Accumulates velocity frames of a lattice window and rewrites ``frames.npz`` atomically
-    after each one. solid: the (nx, ny) solid mask of the full lattice; crop: the saved window
+    """Velocity (and density) frames of a lattice window, appended to ``frames.h5`` one by one
+    (taichi_lbmdem.store: O(1) a frame, readable while the run goes); :meth:`close` exports
+    ``frames.npz``. solid: the (nx, ny) solid mask of the full lattice; crop: the saved window
     (x0, x1, y0, y1), half-open, default the whole lattice."""
 
     def __init__(self, run_dir: str | os.PathLike, solid: np.ndarray, crop: Crop | None = None):
         solid = np.asarray(solid, bool)
-        self.path = Path(run_dir) / FRAMES_FILE
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.grid = solid.shape
         x0, x1, y0, y1 = resolve_crop(*self.grid, crop)
         self.window = (slice(x0, x1), slice(y0, y1))
         self.origin = (x0, y0)
         self.solid = solid[self.window].copy()
-        self.steps: list[int] = []
-        self.times: list[float] = []
-        self.velocity: list[np.ndarray] = []
+        static = {"solid": self.solid, "origin": np.asarray(self.origin, np.int64),
+                  "grid": np.asarray(self.grid, np.int64)}
+        self.recorder = Recorder(run_dir, FRAMES_STEM, static)
+        self.path = self.recorder.npz_path
+        self.saved: FieldFrames | None = None  # the frames a resumed recorder continues
+        self.density: bool | None = None  # whether the frames hold the density (None: no frame yet)
 
     @classmethod
     def resume(cls, run_dir: str | os.PathLike, upto: int | None = None) -> FieldRecorder:
-        """A recorder that continues the ``frames.npz`` already in ``run_dir`` (its frames up to
-        step ``upto``, default all)."""
+        """A recorder that continues the frames already in ``run_dir`` (``frames.h5``, else
+        ``frames.npz``), cut back to those up to step ``upto`` (default all); ``saved`` holds
+        them."""
         frames = load_frames(run_dir)
-        if upto is not None:
-            keep = frames.step <= upto
-            frames = FieldFrames(step=frames.step[keep], time=frames.time[keep], velocity=frames.velocity[keep],
-                                 solid=frames.solid, origin=frames.origin, grid=frames.grid)
         wx, wy = frames.solid.shape
         ox, oy = frames.origin
         solid = np.zeros(frames.grid, bool)
         solid[ox:ox + wx, oy:oy + wy] = frames.solid
         recorder = cls(run_dir, solid, (ox, ox + wx, oy, oy + wy))
-        recorder.steps = frames.step.tolist()
-        recorder.times = frames.time.tolist()
-        recorder.velocity = list(frames.velocity)
+        kept = recorder.recorder.resume(int(frames.step[-1]) if upto is None else upto)
+        recorder.saved = FieldFrames(step=kept["step"], time=kept["time"], velocity=kept["velocity"],
+                                     solid=frames.solid, origin=frames.origin, grid=frames.grid,
+                                     density=kept.get("density"))
+        recorder.density = "density" in kept if len(kept["step"]) else None
         return recorder
 
-    def add(self, step: int, velocity: np.ndarray, time: float | None = None) -> None:
-        """Append the (nx, ny, 2) velocity at ``step`` (``time`` defaults to the step: dt = 1);
-        a repeated step is ignored."""
+    def add(self, step: int, velocity: np.ndarray, time: float | None = None,
+            density: np.ndarray | None = None) -> None:
+        """Append the (nx, ny, 2) velocity at ``step`` (``time`` defaults to the step: dt = 1)
+        and, if given, the (nx, ny) density; a repeated step is ignored. The first frame decides
+        whether the frames hold the density: a resumed recorder whose frames have none (those of
+        an earlier version) leaves it out."""
         velocity = np.asarray(velocity)
         if velocity.shape != (*self.grid, 2):
             raise ValueError(f"velocity has shape {velocity.shape}, expected {(*self.grid, 2)}")
-        if self.steps and self.steps[-1] == step:
-            return
-        self.steps.append(int(step))
-        self.times.append(float(step if time is None else time))
-        self.velocity.append(velocity[self.window].astype(np.float32))
-        arrays = {"step": np.asarray(self.steps, np.int64), "time": np.asarray(self.times, np.float64),
-                  "velocity": np.stack(self.velocity), "solid": self.solid,
-                  "origin": np.asarray(self.origin, np.int64), "grid": np.asarray(self.grid, np.int64)}
-        atomic_write(self.path, lambda tmp: np.savez(tmp, **arrays))
+        frame = {"step": np.int64(step), "time": np.float64(step if time is None else time),
+                 "velocity": velocity[self.window].astype(np.float32)}
+        if self.density is None:
+            self.density = density is not None
+        if self.density:
+            if density is None:
+                raise ValueError("density: this recorder's frames hold the density; give it")
+            density = np.asarray(density)
+            if density.shape != self.grid:
+                raise ValueError(f"density has shape {density.shape}, expected {self.grid}")
+            frame["density"] = density[self.window].astype(np.float32)
+        self.recorder.add(frame)
+
+    def close(self, export: bool = True) -> None:
+        """Close ``frames.h5``; export: write ``frames.npz`` from it."""
+        self.recorder.close(export)
 
 
 def save_field_frame(run_dir: str | os.PathLike, step: int, velocity: np.ndarray, *,
-                     solid: np.ndarray | None = None, crop: Crop | None = None, time: float | None = None) -> None:
-    """Append one frame to ``run_dir/frames.npz`` without keeping a recorder: the first call
-    creates the file (solid: default no solid nodes; crop: default the whole lattice), later
-    calls continue it (and ignore solid and crop)."""
-    if (Path(run_dir) / FRAMES_FILE).exists():
+                     solid: np.ndarray | None = None, crop: Crop | None = None, time: float | None = None,
+                     density: np.ndarray | None = None) -> None:
+    """Append one frame to ``run_dir``'s frames without keeping a recorder: the first call
+    creates them (solid: default no solid nodes; crop: default the whole lattice), later calls
+    continue them (and ignore solid and crop). Each call rewrites the store and the npz (O(frames)):
+    for many frames keep a :class:`FieldRecorder`."""
+    if read_saved(run_dir, FRAMES_STEM) is not None:
         recorder = FieldRecorder.resume(run_dir)
     else:
         velocity = np.asarray(velocity)
         recorder = FieldRecorder(run_dir, np.zeros(velocity.shape[:2], bool) if solid is None else solid, crop)
-    recorder.add(step, velocity, time)
+    recorder.add(step, velocity, time, density)
+    recorder.close()
 
 
 # ---------------------------------------------------------------------------------------------
@@ -136,7 +155,7 @@ def save_field_frame(run_dir: str | os.PathLike, step: int, velocity: np.ndarray
 
 @dataclass(frozen=True)
 class FieldFrames:
-    """The contents of ``frames.npz``."""
+    """The contents of ``frames.h5`` / ``frames.npz``; density is None in files without it."""
 
     step: np.ndarray
     time: np.ndarray
@@ -152,23 +171,26 @@ class FieldFrames:
 
 
 def load_frames(run_dir: str | os.PathLike) -> FieldFrames:
-    path = Path(run_dir) / FRAMES_FILE
-    if not path.exists():
+    """The saved fluid frames of a run directory: ``frames.h5`` (also while its run goes on),
+    else ``frames.npz``."""
+    data = read_saved(run_dir, FRAMES_STEM)
+    path = saved_path(run_dir, FRAMES_STEM) or Path(run_dir) / FRAMES_FILE
+    if data is None:
         raise ConfigError(f"{path}: no saved fluid frames; run the scene with field frames enabled")
-    with np.load(path) as data:
-        if len(data["step"]) == 0:
-            raise ConfigError(f"{path}: holds no frames")
-        return FieldFrames(step=data["step"], time=data["time"], velocity=data["velocity"], solid=data["solid"],
-                           origin=tuple(int(v) for v in data["origin"]), grid=tuple(int(v) for v in data["grid"]))
+    if len(data["step"]) == 0:
+        raise ConfigError(f"{path}: holds no frames")
+    return FieldFrames(step=data["step"], time=data["time"], velocity=data["velocity"], solid=data["solid"],
+                       origin=tuple(int(v) for v in data["origin"]), grid=tuple(int(v) for v in data["grid"]),
+                       density=data.get("density"))
 
 
 def load_particle_frames(run_dir: str | os.PathLike) -> dict[str, np.ndarray] | None:
-    """The arrays of ``particles.npz``, or None for a run without discs."""
-    path = Path(run_dir) / PARTICLES_FILE
-    if not path.exists():
+    """The arrays of ``particles.h5`` (also while its run goes on), else ``particles.npz``; None
+    for a run without discs."""
+    data = read_saved(run_dir, PARTICLES_STEM)
+    if data is None:
         return None
-    with np.load(path) as data:
-        return {k: data[k] for k in ("step", "x", "y", "angle", "diameter", "fixed")}
+    return {k: data[k] for k in ("step", "x", "y", "angle", "diameter", "fixed")}
 
 
 def particles_at(frames: dict[str, np.ndarray] | None, step: int, origin: tuple[int, int]) -> dict | None:
@@ -320,42 +342,49 @@ class FigureRun:
     crop: Crop  # the shown window, in the saved window's coordinates
     display: Display
     name: str  # the run, in messages
+    files: tuple[str, str] = (FRAMES_FILE, PARTICLES_FILE)  # the names of its frame files, in messages
 
     @classmethod
     def open(cls, run_dir: str | os.PathLike, steps: list[int], crop: Crop | None = None,
              strict: bool = False) -> FigureRun:
-        """A run directory's frames.npz, particles.npz and params.json units."""
+        """A run directory's frames (frames.h5, else frames.npz), particle frames (particles.h5,
+        else particles.npz) and params.json units."""
         frames = load_frames(run_dir)
+        files = tuple((saved_path(run_dir, stem) or Path(default)).name
+                      for stem, default in ((FRAMES_STEM, FRAMES_FILE), (PARTICLES_STEM, PARTICLES_FILE)))
         return cls.of(frames, load_particle_frames(run_dir), steps, crop=crop, strict=strict,
-                      units=RunUnits.of(run_dir), name=str(run_dir))
+                      units=RunUnits.of(run_dir), name=str(run_dir), files=files)
 
     @classmethod
     def of(cls, frames: FieldFrames, particles: dict[str, np.ndarray] | None, steps: list[int], *,
            crop: Crop | None = None, strict: bool = False, units: RunUnits = NO_UNITS,
-           name: str = "the run") -> FigureRun:
+           name: str = "the run", files: tuple[str, str] = (FRAMES_FILE, PARTICLES_FILE)) -> FigureRun:
         """Frames and discs (as load_frames and load_particle_frames give them) at the requested
         steps (see :func:`match_steps`); crop: the shown lattice window, default the saved one;
-        name: the run, in messages."""
+        name: the run, and files: the names of its frame and particle files, in messages."""
         if not steps:
             raise ConfigError("--steps: give at least one step")
-        indices = match_steps(frames.step, steps, strict, f"{name}/{FRAMES_FILE}")
+        indices = match_steps(frames.step, steps, strict, f"{name}/{files[0]}")
         if particles is not None and len(particles["step"]):
             match_steps(particles["step"], [int(frames.step[i]) for i in indices], strict,
-                        f"{name}/{PARTICLES_FILE} (the discs)")
+                        f"{name}/{files[1]} (the discs)")
         ox, oy = frames.origin
         window = None if crop is None else (crop[0] - ox, crop[1] - ox, crop[2] - oy, crop[3] - oy)
         window = resolve_crop(*frames.solid.shape, window)
-        return cls(frames, particles, indices, window, Display.of(units, window[1] - window[0]), name)
+        return cls(frames, particles, indices, window, Display.of(units, window[1] - window[0]), name,
+                   tuple(files))
 
     def quantities(self, velocity: str, field: str) -> list[str]:
         """What the panels of ``field`` (SHEET_FIELDS) shade, velocity (``velocity``: "vy" or
-        "speed") first; ConfigError for pressure when the run recorded no density."""
+        "speed") first; ConfigError for pressure when the frames hold no density (every run
+        records it beside the velocity; the frames of a run directory from a version before that
+        have none)."""
         if field not in SHEET_FIELDS:
             raise ConfigError(f"--field {field}: use {', '.join(SHEET_FIELDS)}")
         if field != "velocity" and self.frames.density is None:
-            raise ConfigError(f"--field {field}: no pressure recorded in this run ({self.name}/{FRAMES_FILE} holds "
-                              "no density frames); rerun the scene with density frames recorded, or use "
-                              "--field velocity")
+            raise ConfigError(f"--field {field}: no pressure recorded in this run ({self.name}/{self.files[0]} "
+                              "holds no density frames: it was written by a version that recorded the velocity "
+                              "only); rerun the scene, whose frames now hold the density, or use --field velocity")
         return {"velocity": [velocity], "pressure": ["pressure"], "both": [velocity, "pressure"]}[field]
 
     def values(self, quantity: str) -> np.ndarray:
@@ -760,7 +789,7 @@ def make_parser() -> argparse.ArgumentParser:
     common.add_argument("--strict", action="store_true",
                         help="a requested step without a recorded frame is an error, not a warning")
     fig4 = sub.add_parser("fig4", parents=[common], help="sedimentation snapshots (paper fig. 4)")
-    fig4.add_argument("run", help="run directory with frames.npz and particles.npz")
+    fig4.add_argument("run", help="run directory with frames (frames.h5 or .npz) and particle frames")
     fig4.add_argument("--columns", type=int, default=4, help="steps per row")
     fig6 = sub.add_parser("fig6", parents=[common], help="fines through porous rock, two models (paper fig. 6)")
     fig6.add_argument("run1", help="model 1 run directory")

@@ -144,7 +144,7 @@ class _Loop:
             status, message = "failed", f"{type(exc).__name__}: {exc}"
             raised = exc
         with signals.deferred():
-            self.close_outputs()
+            self.close_outputs(quiet=raised is not None)
             if status != "ok":
                 self.end(status, message, extra)
             self.rundir.close()
@@ -159,8 +159,8 @@ class _Loop:
         # steps: this run's total (--steps, else the scene's); scene_steps: the scene's own count at
         # its scale; params["steps"]: the Params value as given (the s = 1 count for scaled scenes)
         rundir.write_params({"scene": scene.name, "steps": self.total, "scene_steps": scene.steps, "params": params,
-                             "derived": scene.derived, "arch": runtime.arch_name(), "fp": runtime.precision(),
-                             "fast_compile": runtime.fast_compile(),
+                             "derived": scene.derived, "units": scene.units, "arch": runtime.arch_name(),
+                             "fp": runtime.precision(), "fast_compile": runtime.fast_compile(),
                              "provenance": {**self.provenance, **run_provenance(self.command)}})
         rundir.write_summary(scene=scene.name, grid=[self.sim.nx, self.sim.ny], steps=0, wall_seconds=0.0, mlups=0.0,
                              arch=runtime.arch_name(), fp=runtime.precision(), status="running")
@@ -270,9 +270,13 @@ class _Loop:
                "kinetic_energy": sim.kinetic_energy(), "max_speed": sim.max_speed(),
                "mass_drift": (mass - self.mass0) / self.mass0}
         for name, fn in self.scene.diagnostics:
-            row[name] = float(fn(sim))
+            row[name] = self.diagnostic(name, fn)
         self.rundir.append_row(row)
         self.row = row
+
+    def diagnostic(self, name: str, fn) -> float:
+        """The value of the scene's diagnostic ``name`` now."""
+        return float(fn(self.sim))
 
     def write_summary(self, status: str, final: bool = False, **extra) -> None:
         mlups = self.timed_steps * self.sim.nx * self.sim.ny / self.loop_seconds / 1e6 if self.loop_seconds > 0 else 0.0
@@ -299,13 +303,20 @@ class _Loop:
             if resume_step is not None:
                 self.vtk.resume(resume_step)
 
-    def close_outputs(self) -> None:
+    def close_outputs(self, quiet: bool = False) -> None:
+        """The stores closed and exported to particles.npz and frames.npz, then the MP4 finished
+        (on the global scale written again from the closed stores: FrameOutput.close).
+        quiet: the run failed already (a full disk): a failed export is not reported again."""
         self.progress.close()
-        if self.frames:
+        closing = [("particles.npz", self.recorder), ("frames.npz", self.frames and self.frames.fields),
+                   ("animation.mp4", self.frames)]
+        for name, output in closing:
+            if not output:
+                continue
             try:
-                self.frames.close()
+                output.close()
             except Exception as exc:  # noqa: BLE001 (the summary must still be written)
-                log.error("animation.mp4 could not be finished: %s", exc)
+                (log.debug if quiet else log.error)("%s could not be finished: %s", name, exc)
 
     def os_error_message(self, exc: OSError) -> str:
         if exc.errno in (errno.ENOSPC, errno.EDQUOT):
@@ -315,30 +326,32 @@ class _Loop:
 
 
 class FrameOutput:
-    """Velocity frames (frames.npz, for the figures) and, unless turned off, animation.mp4.
+    """Velocity and density frames (frames.h5, for the figures) and, unless turned off,
+    animation.mp4.
 
     The video's colour scale is the scene's ``video_scale`` (render.ColourScale): ``frame`` and
     ``fixed:VMAX`` are known as each frame comes, so the MP4 is written as the run goes;
     ``global`` (the default; ``shown`` is the same, a video showing every frame), the largest
-    value over the whole run, is known only at its end, so
-    the MP4 is written as the run goes on a provisional scale (that of the first frame with
-    moving fluid) and, when the outputs are closed (an ok, interrupted or failed run), written
-    again from frames.npz on the global scale, replacing the first (atomically; should that
-    fail, the first stays, with a warning). Writing as the run goes keeps a finished MP4 after a
-    stop signal and makes a dying ffmpeg visible mid-run; the second pass costs the raster
-    rendering and encoding once more, small beside the steps.
+    value over the whole run, is known only at its end, so the MP4 is written as the run goes on
+    a provisional scale (that of the first frame with moving fluid) and, when the outputs are
+    closed (an ok, interrupted or failed run), written again from the saved frames
+    (figures.load_frames: frames.h5, closed by then) on the global scale, replacing the first
+    (atomically; should that fail, the first stays, with a warning). Writing as the run goes
+    keeps a finished MP4 after a stop signal and makes a dying ffmpeg visible mid-run; the
+    second pass costs the raster rendering and encoding once more, small beside the steps.
 
     If ffmpeg stops (killed, crashed) the run goes on without the video: the unfinished MP4,
     which no player could open, is removed, and summary.json says why (``video_error``)."""
 
     def __init__(self, scene: Scene, sim: Simulation, path, rundir: RunDirectory, resume_step: int | None = None,
                  vmax: float | None = None):
-        from .figures import FieldRecorder
+        from .figures import FRAMES_STEM, FieldRecorder
         from .render import ColourScale, VideoWriter
+        from .store import read_saved
 
         self.sim, self.scene, self.rundir, self.path = sim, scene, rundir, Path(path)
         self.solid = sim.model.static_types != 0  # static solids; discs are drawn as discs
-        resuming = resume_step is not None and (path / "frames.npz").exists()
+        resuming = resume_step is not None and read_saved(path, FRAMES_STEM) is not None
         self.fields = (FieldRecorder.resume(path, resume_step) if resuming
                        else FieldRecorder(path, self.solid, scene.frame_crop))
         self.scale = ColourScale.parse(scene.video_scale, "video_scale")
@@ -350,7 +363,7 @@ class FrameOutput:
         self.discs = None if spec is None else {"diameter": spec.diameter, "fixed": spec.fixed}
         self.disc_frames: dict[int, dict] = {}  # the discs at each frame this process recorded, by step
         if resuming and self.video is not None:
-            self.render_saved(resume_step)
+            self.render_saved()
 
     def make_renderer(self, vmax: float | None):
         from .render import FrameRenderer
@@ -364,18 +377,18 @@ class FrameOutput:
         """The streamed video's colour scale (provisional with the global scale: see the class)."""
         return None if self.renderer is None else self.renderer.vmax
 
-    def stored_frames(self, upto: int):
-        """(velocity on the whole lattice, particles, step, time) of each frame in frames.npz up
-        to step ``upto``: the discs of this process's frames as recorded, earlier ones from the
-        particle frame nearest in particles.npz."""
-        from .figures import load_frames, load_particle_frames, particles_at
+    def stored_frames(self, frames, saved, upto: int | None = None):
+        """(velocity on the whole lattice, particles, step, time) of each of ``frames``
+        (figures.FieldFrames) up to step ``upto`` (default all): the discs of this process's frames
+        as recorded, earlier ones from the particle frame nearest in ``saved``
+        (figures.load_particle_frames)."""
+        from .figures import particles_at
 
-        frames = load_frames(self.path)
-        saved = load_particle_frames(self.path) if self.discs is not None else None
         velocity = np.zeros((self.sim.nx, self.sim.ny, 2))
         ox, oy = frames.origin
         wx, wy = frames.solid.shape
-        for i in np.flatnonzero(frames.step <= upto):
+        shown = range(len(frames.step)) if upto is None else np.flatnonzero(frames.step <= upto)
+        for i in shown:
             step = int(frames.step[i])
             velocity[ox:ox + wx, oy:oy + wy] = frames.velocity[i]
             particles = None
@@ -383,10 +396,15 @@ class FrameOutput:
                 particles = self.disc_frames.get(step) or particles_at(saved, step, (0, 0))
             yield velocity, particles, step, float(frames.time[i])
 
-    def render_saved(self, upto: int) -> None:
-        """A resumed run's video: its frames so far rendered again from frames.npz and the
-        particle frames (the stopped run's MP4 may be unfinished, and cannot be appended to)."""
-        for velocity, particles, step, when in self.stored_frames(upto):
+    def render_saved(self) -> None:
+        """A resumed run's video: its frames so far (those the resumed recorder kept, cut back to
+        the checkpoint) rendered again with the saved particle frames (the stopped run's MP4 may
+        be unfinished, and cannot be appended to)."""
+        from .figures import load_particle_frames
+
+        frames, self.fields.saved = self.fields.saved, None
+        saved = load_particle_frames(self.path) if self.discs is not None else None
+        for velocity, particles, step, when in self.stored_frames(frames, saved):
             self.append(self.render(velocity, particles, step, when))
 
     def render(self, velocity, particles, step: int, when: float):
@@ -399,7 +417,7 @@ class FrameOutput:
         sim = self.sim
         velocity = sim.velocity()
         time = sim.step_count * self.scene.time_step
-        self.fields.add(sim.step_count, velocity, time=time)
+        self.fields.add(sim.step_count, velocity, time=time, density=sim.density())
         if self.video is not None:
             particles = None
             if self.discs is not None:
@@ -430,6 +448,10 @@ class FrameOutput:
         self.rundir.write_summary(video_error=message)
 
     def close(self) -> None:
+        """The MP4 finished; with the global scale then written again from the saved frames
+        (figures.load_frames: frames.h5, else frames.npz). The run closes frames.h5 and
+        particles.h5 first (see _Loop.close_outputs), so that the second pass reads whole
+        stores."""
         if self.video is None:
             return
         self.video.close()
@@ -441,8 +463,8 @@ class FrameOutput:
                             "global scale failed (%s)", str(exc).strip().splitlines()[0] if str(exc).strip() else exc)
 
     def rewrite_on_global_scale(self) -> None:
-        """animation.mp4 again from frames.npz, on the largest value over all its frames."""
-        from .figures import load_frames
+        """animation.mp4 again from the saved frames, on the largest value over all its frames."""
+        from .figures import load_frames, load_particle_frames
         from .render import VideoWriter, field_scale, field_values
 
         upto = self.sim.step_count
@@ -451,11 +473,12 @@ class FrameOutput:
         if vmax == self.renderer.vmax:
             return  # the provisional scale was the run's largest: the MP4 stands
         self.renderer = self.make_renderer(vmax)
+        saved = load_particle_frames(self.path) if self.discs is not None else None
         path = self.path / "animation.mp4"
 
         def write(tmp: Path) -> None:
             with VideoWriter(tmp) as video:
-                for velocity, particles, step, when in self.stored_frames(upto):
+                for velocity, particles, step, when in self.stored_frames(frames, saved, upto):
                     video.append(self.renderer.render(velocity, self.solid, particles, step, when))
 
         atomic_write(path, write)  # stop signals are deferred while the outputs close (run())

@@ -29,6 +29,7 @@ Example (a channel driven by a pressure drop)::
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 from collections.abc import Callable
 
@@ -41,6 +42,8 @@ from .fluid import FluidConfig
 from .render import ColourScale
 
 __all__ = ["CollisionKind", "CollisionParams", "CouplingKind", "Face", "Scene", "Wall", "WallProfile"]
+
+log = logging.getLogger(__name__)
 
 @dataclasses.dataclass
 class ParticleSpec:
@@ -85,13 +88,15 @@ class Scene:
         max_mach: stop the run when max |u| / c_s exceeds this (compressibility error grows as Ma^2).
         time_step: physical seconds per lattice step, for the ``time`` column (1.0: lattice time).
 
-    Attributes set after construction: ``frame_every`` (steps between frames of frames.npz and
+    Attributes set after construction: ``frame_every`` (steps between frames of frames.h5 and
     animation.mp4; 0, the default, records none), ``frame_field`` ("vy" or "speed"),
     ``frame_crop`` ((x0, x1, y0, y1), half-open), ``video`` (False: no MP4), ``video_scale``
     (the MP4's colour scale, see render.ColourScale: "global" over the run, the default,
-    "frame" or "fixed:VMAX" in lattice units; the CLI's --video-scale sets it) and ``derived`` (a
+    "frame" or "fixed:VMAX" in lattice units; the CLI's --video-scale sets it), ``derived`` (a
     dict of what the scene derives from its Params, e.g. its lattice values at a scale and its
-    dimensionless groups; params.json records it under ``derived``).
+    dimensionless groups; params.json records it under ``derived``) and ``units`` (the physical
+    system, :func:`taichi_lbmdem.units.record`: dx [m], dt [s], rho [kg/m^3], ...; params.json's
+    ``units``, null where None, the default: lattice units only).
     """
 
     def __init__(
@@ -137,13 +142,14 @@ class Scene:
         self.kept: dict[str, dict | list | np.ndarray] = {}
         self.params: dict = {}
         self.particles: ParticleSpec | None = None
-        self.frame_every = 0  # steps between saved velocity frames (frames.npz) and MP4 frames; 0: none
+        self.frame_every = 0  # steps between saved velocity frames (frames.h5) and MP4 frames; 0: none
         self.frame_field = "vy"  # background of the frames: "vy" (vertical velocity) or "speed"
         self.frame_crop: tuple | None = None  # (x0, x1, y0, y1) window of the frames, half-open; None: all
         self.video = True  # write animation.mp4 (the CLI's --no-video turns it off)
         # the MP4's colour scale: "global" (over the run), "frame" or "fixed:VMAX" (lattice units)
         self.video_scale = "global"
         self.derived: dict = {}  # values derived from the Params, recorded in params.json
+        self.units: dict | None = None  # the physical system (units.record), params.json's "units"; None: lattice only
 
     # -- particles -------------------------------------------------------------------
     def add_particles(self, x, y, diameter, density, fixed=None, vx=None, vy=None, omega=None, *,
@@ -190,6 +196,39 @@ class Scene:
             fixed_forces=np.broadcast_to(np.asarray(fixed_forces, dtype=bool), (n,)).copy(), save_every=int(save_every),
             coupling=kind,
         )
+
+    # -- geometry --------------------------------------------------------------------
+    def obstacle_from_image(self, path, threshold: float | None = None, invert: bool = False,
+                            origin: str = "upper", clean: bool = True, nodes_per_pixel: int = 1) -> np.ndarray:
+        """Set the obstacle from a segmented PNG or TIFF image and return it.
+
+        Each pixel becomes nodes_per_pixel x nodes_per_pixel nodes (nearest neighbour; default
+        1): the image has ny / nodes_per_pixel rows and nx / nodes_per_pixel columns (else a
+        ConfigError names the sizes to set).
+        Solid: grey level above ``threshold`` (None: Otsu's threshold; colour channels are
+        averaged); ``invert``: solid at or below it instead. ``origin="upper"``: image row 0 is the
+        top of the domain, y = ny - 1 (as the image is shown), so that node (x, y) is pixel
+        (row ny - 1 - y, column x); ``"lower"``: row 0 is y = 0. ``clean``: thin features removed
+        or thickened so that every solid and pore is at least 3 nodes across
+        (:func:`~taichi_lbmdem.pore_geometry.clean_thin_features`); without it a thin solid is
+        refused when the simulation is built. What the cleaning changed is logged and recorded in
+        ``derived["image"]`` (params.json). Needs SciPy: ``pip install taichi_lbmdem[image]``.
+        """
+        from . import pore_geometry
+
+        nx, ny = self.fluid.nx, self.fluid.ny
+        grey = pore_geometry.read_grey(path)
+        mask, level = pore_geometry.image_to_mask(grey, nx, ny, threshold, invert, origin, nodes_per_pixel)
+        record = {"path": str(path), "threshold": level, "otsu": threshold is None, "invert": bool(invert),
+                  "origin": origin, "clean": bool(clean), "nodes_per_pixel": int(nodes_per_pixel)}
+        if clean:
+            mask, report = pore_geometry.clean_thin_features(mask, self.fluid.domain())
+            log.info(report.line())
+            record["cleaning"] = dataclasses.asdict(report)
+        self.fluid.obstacle = mask
+        self.fluid.validate()
+        self.derived["image"] = record
+        return mask
 
     # -- initial state ---------------------------------------------------------------
     def set_initial(self, density: np.ndarray | float = 1.0, velocity: np.ndarray | None = None) -> None:

@@ -15,7 +15,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from taichi_lbmdem import store
 from taichi_lbmdem.cli import main
+from taichi_lbmdem.figures import load_frames
 from taichi_lbmdem.runtime import worker_env
 
 from .conftest import FP
@@ -71,6 +73,8 @@ def test_sigterm_and_sighup_end_in_interrupted(tmp_path, sig, code):
     out = tmp_path / "run"
     proc = start(out)
     wait_for(running_with_frames(out), proc, what="the first rows and frames")
+    live = load_frames(out)  # frames.h5 read while the run appends to it
+    assert len(live.step) >= 1 and live.density.shape == (len(live.step), 24, 13)
     proc.send_signal(sig)
     returncode, lines = finish(proc)
     assert returncode == code, lines
@@ -79,6 +83,10 @@ def test_sigterm_and_sighup_end_in_interrupted(tmp_path, sig, code):
     assert_finished_mp4(out / "animation.mp4")
     assert not list(out.glob("*.tmp*"))
     assert len(lines) == 1 and "interrupted" in lines[0], lines
+    with np.load(out / "frames.npz") as exported:  # the store's export, written on the way out too
+        assert exported["step"].tolist() == store.read_store(out / "frames.h5")["step"].tolist()
+        assert exported["step"][:len(live.step)].tolist() == live.step.tolist()
+        assert len(exported["step"]) >= 3 and exported["density"].shape[0] == len(exported["step"])
 
 
 def test_two_ctrl_c_20_ms_apart(tmp_path):
@@ -171,20 +179,24 @@ def test_ctrl_c_during_taichi_init(tmp_path, capsys, monkeypatch):
 
 
 def test_full_disk_one_line_no_temporary_files(tmp_path, capsys, monkeypatch):
-    """np.savez (particles.npz, frames.npz) fails with ENOSPC at its 4th call, after writing part
-    of its temporary file: one line naming the folder and the space needed, exit 1, status failed,
-    no *.tmp left, the MP4 finished. Used to be an OSError traceback with *.tmp files left."""
-    original = np.savez
+    """The disk is full from the frame store's 4th write on (taichi_lbmdem.store checks the room
+    before each write, as HDF5 must never meet a full disk), and the npz export at the end then
+    fails after writing part of its temporary file: one line naming the folder and the space
+    needed, exit 1, status failed, no *.tmp left, the MP4 finished, frames.h5 readable with the
+    frames written before. Used to be an OSError traceback with *.tmp files left."""
+    original = store.free_bytes
     calls = {"n": 0}
 
-    def savez_on_a_full_disk(file, *args, **kwargs):
+    def free_until_the_4th_write(folder):
         calls["n"] += 1
-        if calls["n"] >= 4:
-            Path(file).write_bytes(b"half a file")
-            raise OSError(errno.ENOSPC, "No space left on device", str(file))
-        return original(file, *args, **kwargs)
+        return 0 if calls["n"] >= 4 else original(folder)
 
-    monkeypatch.setattr(np, "savez", savez_on_a_full_disk)
+    def export_on_a_full_disk(file, arrays):
+        Path(file).write_bytes(b"half a file")
+        raise OSError(errno.ENOSPC, "No space left on device", str(file))
+
+    monkeypatch.setattr(store, "free_bytes", free_until_the_4th_write)
+    monkeypatch.setattr(store, "write_npz", export_on_a_full_disk)
     out = tmp_path / "run"
     code = main([CHANNEL, "--out", str(out), "--quiet", "--fp", str(FP), "--steps", "200"])
     err = [line for line in capsys.readouterr().err.splitlines() if line]
@@ -194,3 +206,4 @@ def test_full_disk_one_line_no_temporary_files(tmp_path, capsys, monkeypatch):
     assert s["status"] == "failed" and s["message"].startswith("disk full")
     assert not list(out.glob("*.tmp*")), list(out.iterdir())
     assert_finished_mp4(out / "animation.mp4")
+    assert store.read_store(out / "frames.h5")["step"].tolist() == [0, 20, 40]  # the 4th frame found no room

@@ -194,7 +194,8 @@ def test_axes_in_physical_units(tmp_path):
 
 class AcceleratingChannel:
     """What FrameOutput reads of a Simulation, without kernels: a 24 x 13 channel whose speed
-    profile u_x = U(t) (1 - (2 y / (ny - 1) - 1)^2) grows, U(t) = 0.002 t / 20 (no discs)."""
+    profile u_x = U(t) (1 - (2 y / (ny - 1) - 1)^2) grows, U(t) = 0.002 t / 20, density 1 (no
+    discs)."""
 
     nx, ny, particles = 24, 13, None
 
@@ -208,6 +209,9 @@ class AcceleratingChannel:
         velocity = np.zeros((self.nx, self.ny, 2))
         velocity[..., 0] = 0.002 * self.step_count / 20 * (1.0 - y * y)[None, :]
         return velocity
+
+    def density(self) -> np.ndarray:
+        return np.ones((self.nx, self.ny))
 
 
 @pytest.mark.parametrize("mode", ["global", "frame", "fixed:0.005"])
@@ -230,8 +234,10 @@ def test_video_on_the_run_global_colour_scale(tmp_path, mode):
     for step in range(0, 220, 20):
         sim.step_count = step
         output.add()
+    output.fields.close()  # as the run closes its outputs (runner._Loop.close_outputs): the store first
     output.close()
     rundir.close()
+    assert (rundir.path / "frames.h5").exists() and (rundir.path / "frames.npz").exists()
     frames = load_frames(rundir.path)
     speed = np.hypot(frames.velocity[..., 0], frames.velocity[..., 1]).max(axis=(1, 2))
     np.testing.assert_allclose(speed[1] / speed[-1], 0.1, rtol=1e-6)
