@@ -160,16 +160,25 @@ def _frames_written(file: h5py.File) -> tuple[list[str], int]:
     return names, min([int(unwritten[0]) if len(unwritten) else len(step)] + [file[n].shape[0] for n in names])
 
 
+def saved_path(run_dir: str | os.PathLike, stem: str) -> Path | None:
+    """The file :func:`read_saved` reads: ``run_dir/<stem>.h5``, else ``<stem>.npz``, else None."""
+    base = Path(run_dir) / stem
+    for suffix in (STORE_SUFFIX, EXPORT_SUFFIX):
+        if base.with_suffix(suffix).exists():
+            return base.with_suffix(suffix)
+    return None
+
+
 def read_saved(run_dir: str | os.PathLike, stem: str) -> dict[str, np.ndarray] | None:
     """The arrays of ``run_dir/<stem>.h5``, else of ``<stem>.npz`` (a run directory of an earlier
     version, or one whose store was removed), else None."""
-    base = Path(run_dir) / stem
-    if base.with_suffix(STORE_SUFFIX).exists():
-        return read_store(base.with_suffix(STORE_SUFFIX))
-    if base.with_suffix(EXPORT_SUFFIX).exists():
-        with np.load(base.with_suffix(EXPORT_SUFFIX)) as data:
-            return {k: data[k] for k in data.files}
-    return None
+    path = saved_path(run_dir, stem)
+    if path is None:
+        return None
+    if path.suffix == STORE_SUFFIX:
+        return read_store(path)
+    with np.load(path) as data:
+        return {k: data[k] for k in data.files}
 
 
 def write_npz(path: str | os.PathLike, arrays: dict) -> None:
