@@ -974,9 +974,24 @@ class FluidModel:
         For direction i (into the fluid) whose source x - c_i is inside disc p, the partner
         population left x along c_o = -c_i and met the exact surface at link fraction q
         (solid_links.link_fraction), where the disc moves at u_w = u_p + Omega x r. The link's
-        momentum exchange is (f*_o(x) + f_i(x)) c_o: what the fluid sent into the wall and got
-        back, which conserves the momentum of fluid and discs together exactly. Returns the
-        populations and the directions still unknown (from walls that are not discs)."""
+        momentum exchange is what the fluid sent into the wall and got back, less the reference
+        pressure's share: (f*_o(x) + f_i(x) - 2 w_i rho_0) c_o = (g*_o + g_i) c_o in deviations.
+        The constant pressure p_0 = rho_0 c_s^2 pushes no closed body: over the links of any closed
+        set of nodes its share 2 w_i rho_0 c_o sums to zero (the lattice's divergence theorem), so
+        an isolated disc's force and torque are unchanged; where two discs (or a disc and a wall or
+        grain) touch, no link crosses the gap between them and the full populations would push each
+        with p_0 over the hidden links (0.94 per unit depth between two D = 7 discs at rest, 30 times
+        their buoyant weight). The fluid loses the full exchange; the discs' shares of the reference
+        part are equal and opposite, so fluid and discs together still conserve momentum exactly.
+
+        Where the node behind x (x + c_i) holds no fluid and q < 1/2, BFL has no second point: the
+        wall velocity is put on the node by non-equilibrium bounce-back (see
+        solid_links.bfl_population), so that a node shut in between two walls (a gap under one
+        link between touching discs) does not reflect its own momentum back and forth.
+
+        Returns the populations and the directions still unknown (from walls that are not discs)."""
+        rho_here = 1.0 + g_here.sum()
+        u_here = (momentum(g_here) - 0.5 * tm.vec2(self.force)) / rho_here
         for i in ti.static(range(1, Q)):
             if unknown[i] != 0.0:
                 sx, sy, inside, _ = self.domain.wrap_node(x - CX[i], y - CY[i])
@@ -998,10 +1013,14 @@ class FluidModel:
                                     out_behind += self.domain.density_jump(periods, s.delta_rho[None]) * WEIGHTS[o]
                         point = tm.vec2(x, y) + q * c_o
                         u_w = self.discs.velocity_at(p, point)
-                        moving = 6.0 * WEIGHTS[i] * (CX[i] * u_w[0] + CY[i] * u_w[1])
-                        g[i] = bfl_population(q, g_here[o], out_behind, g_here[i], moving, behind_ok)
+                        cu_w = CX[i] * u_w[0] + CY[i] * u_w[1]
+                        moving = 6.0 * WEIGHTS[i] * cu_w
+                        at_wall = g_here[o] + WEIGHTS[i] * rho_here * (
+                            equilibrium_polynomial(cu_w, u_w.dot(u_w))
+                            - equilibrium_polynomial(CX[o] * u_here[0] + CY[o] * u_here[1], u_here.dot(u_here)))
+                        g[i] = bfl_population(q, g_here[o], out_behind, g_here[i], moving, behind_ok, at_wall)
                         unknown[i] = 0.0
-                        exchange = (g_here[o] + g[i] + 2.0 * WEIGHTS[i]) * c_o
+                        exchange = (g_here[o] + g[i]) * c_o
                         ti.atomic_add(s.link_force[p], exchange)
                         ti.atomic_add(s.link_torque[p], cross2(offset + q * c_o, exchange))
         return g, unknown

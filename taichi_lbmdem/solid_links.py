@@ -52,7 +52,7 @@ def surface_target_velocity(u_wall: tm.vec2, u_probe: tm.vec2, depth: float, rea
 
 @ti.func
 def bfl_population(q: float, out_here: float, out_behind: float, in_here: float, moving: float,
-                   behind_ok: int) -> float:
+                   behind_ok: int, at_wall: float) -> float:
     """The population entering a fluid node x from the wall, along c_i (into the fluid), after
     its partner left x along c_o = -c_i towards the wall at link fraction q (BFL 2001):
 
@@ -60,14 +60,23 @@ def bfl_population(q: float, out_here: float, out_behind: float, in_here: float,
         q >= 1/2: g_i(x) = [g*_o(x) + (2q - 1) g*_i(x) + moving] / (2q)
 
     with g* post-collision values and moving = 6 w_i rho_0 c_i.u_w the moving-wall term. Where the
-    node behind x (x + c_i) holds no fluid, the q < 1/2 branch falls back to the half-way
-    bounce-back g*_o(x) + moving."""
+    node behind x (x + c_i) holds no fluid, the q < 1/2 branch has no second point; it then takes
+    ``at_wall``, the non-equilibrium bounce-back with the wall on the node (Zou & He, Phys.
+    Fluids 9, 1591, 1997; the single-node form of Guo, Zheng & Shi, Chin. Phys. 11, 366, 2002):
+
+        g_i(x) = g*_o(x) - g_o^eq(rho, u) + g_i^eq(rho, u_w),
+
+    rho, u the node's own. Its wall sits within q <= 1/2 of the node (half-way bounce-back's at
+    |1/2 - q|: the same first order), but it returns the wall's velocity, not the node's own
+    momentum reversed: between two walls under a link apart (touching discs) a node bouncing
+    its momentum off both would keep it for ever, and the discs' moving-wall terms, which answer
+    the force it exerts, make that period-2 mode grow by about (sum 6 w c c) / M per step."""
     value = 0.0
     if q < 0.5:
         if behind_ok != 0:
             value = 2.0 * q * out_here + (1.0 - 2.0 * q) * out_behind + moving
         else:
-            value = out_here + moving
+            value = at_wall
     else:
         value = (out_here + (2.0 * q - 1.0) * in_here + moving) / (2.0 * q)
     return value
