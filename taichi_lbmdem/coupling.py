@@ -254,13 +254,13 @@ class Coupling:
         """Bounce-back: a fluid node whose eight neighbours are all solid (a pocket between discs
         that touch, or between a disc and a grain, narrower than the lattice resolves) exchanges no
         population with the fluid: every population it has comes back from a wall. It is covered
-        by a disc it touches (the first to claim it) and holds its fluid like the discs' own nodes, until a neighbour
-        opens and the node restarts at the rigid velocity (:meth:`transitions`). Left open, its
+        by a disc it touches (the first to claim it; in parallel, the largest index) and holds its
+        fluid like the discs' own nodes, until a neighbour opens and the node restarts at the
+        rigid velocity (:meth:`transitions`). Left open, its
         fluid would answer only the walls' moving-wall terms, whose mass the disc takes back from
-        all its boundary nodes: a pocket between converging discs loses its fluid (measured: the
-        density at such a node fell to 0.4 within 200 steps), and its low pressure holds them
-        together. A pocket's nodes are not neighbours, so the test reads no node another thread
-        covers."""
+        all its boundary nodes: a pocket between converging discs loses its fluid (measured: its
+        density fell to 0.33-0.45 within 400 steps), and its low pressure holds them together.
+        A pocket's nodes are not neighbours, so the test reads no node another thread covers."""
         side = ti.static(2 * self.half_list + 1)
         ti.loop_config(serialize=self.serial)
         for m, a, b in ti.ndrange(self.mobile.count[None], side, side):

@@ -27,7 +27,14 @@ from .equilibrium import density_deviation, equilibrium_deviation, equilibrium_p
 from .errors import ConfigError
 from .lattice import CX, CY, OPP, WEIGHTS, Q, equilibrium_numpy
 from .snode_trees import clear_fields
-from .solid_links import SURFACE_PROBE, bfl_population, link_fraction, psm_weight, surface_target_velocity
+from .solid_links import (
+    SURFACE_PROBE,
+    bfl_population,
+    link_fraction,
+    psm_weight,
+    surface_target_velocity,
+    wall_node_population,
+)
 
 
 @dataclasses.dataclass
@@ -980,7 +987,7 @@ class FluidModel:
         set of nodes its share 2 w_i rho_0 c_o sums to zero (the lattice's divergence theorem), so
         an isolated disc's force and torque are unchanged; where two discs (or a disc and a wall or
         grain) touch, no link crosses the gap between them and the full populations would push each
-        with p_0 over the hidden links (0.94 per unit depth between two D = 7 discs at rest, 30 times
+        with p_0 over the hidden links (0.94 per unit depth between two D = 7 discs at rest, 33 times
         their buoyant weight). The fluid loses the full exchange; the discs' shares of the reference
         part are equal and opposite, so fluid and discs together still conserve momentum exactly.
 
@@ -1015,9 +1022,9 @@ class FluidModel:
                         u_w = self.discs.velocity_at(p, point)
                         cu_w = CX[i] * u_w[0] + CY[i] * u_w[1]
                         moving = 6.0 * WEIGHTS[i] * cu_w
-                        at_wall = g_here[o] + WEIGHTS[i] * rho_here * (
-                            equilibrium_polynomial(cu_w, u_w.dot(u_w))
-                            - equilibrium_polynomial(CX[o] * u_here[0] + CY[o] * u_here[1], u_here.dot(u_here)))
+                        at_wall = wall_node_population(g_here[o], WEIGHTS[i], rho_here,
+                                                       CX[o] * u_here[0] + CY[o] * u_here[1], u_here.dot(u_here),
+                                                       cu_w, u_w.dot(u_w))
                         g[i] = bfl_population(q, g_here[o], out_behind, g_here[i], moving, behind_ok, at_wall)
                         unknown[i] = 0.0
                         exchange = (g_here[o] + g[i]) * c_o

@@ -4,7 +4,8 @@ Populations are deviations g = f - w (taichi_lbmdem/equilibrium.py); lattice uni
 
 - :func:`link_fraction`: where a lattice link from a fluid node meets a disc's exact surface.
 - :func:`bfl_population`: the interpolated bounce-back of Bouzidi, Firdaouss & Lallemand (Phys.
-  Fluids 13, 3452, 2001) on a moving wall.
+  Fluids 13, 3452, 2001) on a moving wall; :func:`wall_node_population`, its fallback where the
+  second fluid node is missing (non-equilibrium bounce-back, the wall on the node).
 - :func:`cell_overlap`: the fraction of a node's unit cell that a disc covers (exact).
 - :func:`psm_weight`: the partially saturated method's weighting of Noble & Torczynski (Int. J.
   Mod. Phys. C 9, 1189, 1998).
@@ -14,6 +15,8 @@ Populations are deviations g = f - w (taichi_lbmdem/equilibrium.py); lattice uni
 
 import taichi as ti
 import taichi.math as tm
+
+from .equilibrium import equilibrium_polynomial
 
 
 @ti.func
@@ -80,6 +83,18 @@ def bfl_population(q: float, out_here: float, out_behind: float, in_here: float,
     else:
         value = (out_here + (2.0 * q - 1.0) * in_here + moving) / (2.0 * q)
     return value
+
+
+@ti.func
+def wall_node_population(out_here: float, weight: float, rho: float, cu_node: float, usq_node: float, cu_wall: float,
+                         usq_wall: float) -> float:
+    """Non-equilibrium bounce-back with the wall on the node (bfl_population's ``at_wall``):
+    g_i = g*_o - g_o^eq(rho, u) + g_i^eq(rho, u_w), with out_here = g*_o, weight = w_i = w_o,
+    cu_node = c_o.u, cu_wall = c_i.u_w and the squares |u|^2, |u_w|^2 (the deviations' rest
+    parts w_i drho cancel). At rest it is half-way bounce-back, g*_o; a node at equilibrium at the
+    wall's velocity gets g_i^eq(rho, u_w) (Galilean invariance)."""
+    return out_here + weight * rho * (equilibrium_polynomial(cu_wall, usq_wall)
+                                      - equilibrium_polynomial(cu_node, usq_node))
 
 
 @ti.func

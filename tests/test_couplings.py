@@ -15,10 +15,18 @@ import taichi as ti
 import taichi.math as tm
 
 from taichi_lbmdem import equilibrium, runtime, validation
+from taichi_lbmdem.dem import ContactParams
 from taichi_lbmdem.errors import ConfigError
-from taichi_lbmdem.scene import Scene
+from taichi_lbmdem.lattice import CX, CY, OPP, WEIGHTS, equilibrium_numpy
+from taichi_lbmdem.scene import Face, Scene, Wall
 from taichi_lbmdem.simulation import Simulation
-from taichi_lbmdem.solid_links import cell_overlap, cell_overlap_np, cell_overlap_reference, link_fraction
+from taichi_lbmdem.solid_links import (
+    cell_overlap,
+    cell_overlap_np,
+    cell_overlap_reference,
+    link_fraction,
+    wall_node_population,
+)
 
 COUPLINGS = ["inamuro", "inamuro_exact", "bounce_back", "psm"]
 NEW_COUPLINGS = ["bounce_back", "psm"]
@@ -81,6 +89,83 @@ def test_unknown_coupling_is_refused_in_one_line():
     known = "inamuro, inamuro_exact, bounce_back, psm"
     with pytest.raises(ConfigError, match=f"coupling='ibm' is unknown; use one of: {known}"):
         scene.add_particles([10.0], [10.0], [6.0], [1.0], coupling="ibm")
+
+
+def test_wall_node_population_returns_the_wall_velocity_not_the_node_momentum():
+    """bounce-back's fallback where BFL's second fluid node is missing (solid_links.bfl_population,
+    the wall on the node): at rest it is half-way bounce-back (g_i = g*_o); a node at equilibrium
+    at the wall's velocity gets g_i^eq(rho, u_w) (Galilean invariance); and a node at equilibrium
+    at u = (0.03, 0) between two walls at rest along x gets back populations 1 and 3 that carry no
+    x momentum, where half-way bounce-back returns -rho u (a node shut in between touching discs
+    would reflect its momentum for ever: docs/method.md 5.2). Exact identities; tolerance 1e-12
+    (fp64) or 1e-6 (f32)."""
+    out = ti.field(float, shape=(3, 9))
+
+    @ti.kernel
+    def run(rho: float, ux: float, uy: float, wx: float, wy: float, row: int):
+        u, u_w = tm.vec2(ux, uy), tm.vec2(wx, wy)
+        geq = equilibrium.equilibrium_deviation(rho - 1.0, u)
+        for i in ti.static(range(1, 9)):
+            o = ti.static(OPP[i])
+            out[row, i] = wall_node_population(geq[o], WEIGHTS[i], rho, CX[o] * u[0] + CY[o] * u[1], u.dot(u),
+                                               CX[i] * u_w[0] + CY[i] * u_w[1], u_w.dot(u_w))
+
+    tol = 1e-12 if node_fp() == 64 else 1e-6
+    run(1.02, 0.0, 0.0, 0.0, 0.0, 0)  # at rest: g*_o
+    rest = 0.02 * np.array(WEIGHTS)
+    np.testing.assert_allclose(out.to_numpy()[0, 1:], rest[1:], atol=tol)
+    run(0.98, 0.02, -0.01, 0.02, -0.01, 1)  # carried at the wall's velocity: g_i^eq(rho, u_w)
+    geq = equilibrium_numpy(np.array(0.98), np.array(0.02), np.array(-0.01))
+    np.testing.assert_allclose(out.to_numpy()[1, 1:], geq[1:] - np.array(WEIGHTS)[1:], atol=tol)
+    run(1.0, 0.03, 0.0, 0.0, 0.0, 2)  # moving between walls at rest
+    returned = out.to_numpy()[2]
+    assert abs(returned[1] - returned[3]) < tol, "the returned x populations carry momentum"
+
+
+#: The stacked pair's buoyant weight per disc, W = (rho_s - 1) g pi R^2 (rho_s = 2.5, g = 5e-4,
+#: R = 3.5), and its contacts' stiffness k_n.
+STACK_WEIGHT = 1.5 * 5e-4 * math.pi * 3.5**2
+STACK_STIFFNESS = 1.0
+
+
+def _stacked_pair(coupling: str) -> Scene:
+    """Two D = 7 discs (rho_s = 2.5, g = 5e-4: the sediment scene's) stacked on the floor of a
+    closed 41^2 box, on its mirror line x = 20 (so that the pair cannot topple), started at rest
+    just touching (contacts of stiffness k_n = 1, e = 0.5, mu = 0.3)."""
+    radius = 3.5
+    scene = Scene("stacked_pair", 41, 41, 0.8, walls={face: Wall() for face in Face})
+    scene.add_particles([20.0, 20.0], [radius, 3 * radius], [2 * radius] * 2, [2.5] * 2, gravity=(0.0, -5e-4),
+                        contact=ContactParams(restitution=0.5, friction=0.3, stiffness=STACK_STIFFNESS),
+                        coupling=coupling)
+    return scene
+
+
+def test_stacked_discs_rest_on_their_contacts_under_bounce_back():
+    """Reference: statics. Two discs stacked on the floor of a closed box of fluid at rest, started
+    just touching, settle and come to rest where their contacts carry their buoyant weights
+    W = (rho_s - 1) g pi R^2 (gravity acts on the discs only, with buoyancy, so the fluid at rest
+    is uniform and pushes neither): overlaps W / k_n between the discs and 2 W / k_n on the floor
+    (0.0289 and 0.0577).
+    Bounce-back used to book the reference pressure p_0 = 1/3 on its links, whose share sums to
+    zero over a closed disc but not where the links between two touching discs are missing: 0.94
+    per unit depth pulled the pair into each other (over 1 node deep with the sediment scene's
+    contacts; stacked off the mirror line, the discs kept moving at ~1e-3, README "Couplings").
+    Measured in fp64 after 4000 steps: |v| 4.9e-11, both overlaps within 1e-8 of the balance,
+    fluid force 3e-10 (after 2000 steps |v| was still 7e-8). Tolerances: |v| < 1e-8
+    (1e-6 with f32 nodes) and the overlaps within 0.5 % of the balance (f32 rounds the positions
+    to ~1e-6 of 3.5-10)."""
+    sim = Simulation(_stacked_pair("bounce_back"))
+    sim.advance(4000)
+    s = sim.particles.snapshot()
+    speed = np.hypot(s["vx"], s["vy"]).max() + 3.5 * np.abs(s["omega"]).max()
+    pair = 7.0 - math.hypot(s["x"][1] - s["x"][0], s["y"][1] - s["y"][0])
+    floor = 3.5 - s["y"][0]
+    force = np.abs(sim.particles.state.f_hydro.to_numpy()).max()
+    print(f"overlaps {pair / STACK_WEIGHT:.9g}, floor {floor / (2 * STACK_WEIGHT):.9g} of the balance; "
+          f"|v| {speed:.3g}; fluid force {force:.3g}")
+    assert speed < (1e-8 if node_fp() == 64 else 1e-6), f"max |v| = {speed:.3g}"
+    assert pair == pytest.approx(STACK_WEIGHT / STACK_STIFFNESS, rel=5e-3)
+    assert floor == pytest.approx(2 * STACK_WEIGHT / STACK_STIFFNESS, rel=5e-3)
 
 
 # ------------------------------------------------------------------------------ invariants
