@@ -148,8 +148,9 @@ def test_stacked_discs_rest_on_their_contacts_under_bounce_back():
     (0.0289 and 0.0577).
     Bounce-back used to book the reference pressure p_0 = 1/3 on its links, whose share sums to
     zero over a closed disc but not where the links between two touching discs are missing: 0.94
-    per unit depth pulled the pair into each other (over 1 node deep with the sediment scene's
-    contacts; stacked off the mirror line, the discs kept moving at ~1e-3, README "Couplings").
+    per unit depth pulled the pair into each other: measured before that fix, in this test, an
+    overlap 59 times W / k_n (1.7 nodes; stacked off the mirror line with the sediment scene's
+    softer contacts, the discs kept moving at ~1e-3, README "Couplings").
     Measured in fp64 after 4000 steps: |v| 4.9e-11, both overlaps within 1e-8 of the balance,
     fluid force 3e-10 (after 2000 steps |v| was still 7e-8). Tolerances: |v| < 1e-8
     (1e-6 with f32 nodes) and the overlaps within 0.5 % of the balance (f32 rounds the positions
