@@ -4,7 +4,8 @@ Populations are deviations g = f - w (taichi_lbmdem/equilibrium.py); lattice uni
 
 - :func:`link_fraction`: where a lattice link from a fluid node meets a disc's exact surface.
 - :func:`bfl_population`: the interpolated bounce-back of Bouzidi, Firdaouss & Lallemand (Phys.
-  Fluids 13, 3452, 2001) on a moving wall.
+  Fluids 13, 3452, 2001) on a moving wall; :func:`wall_node_population`, its fallback where the
+  second fluid node is missing (non-equilibrium bounce-back, the wall on the node).
 - :func:`cell_overlap`: the fraction of a node's unit cell that a disc covers (exact).
 - :func:`psm_weight`: the partially saturated method's weighting of Noble & Torczynski (Int. J.
   Mod. Phys. C 9, 1189, 1998).
@@ -14,6 +15,8 @@ Populations are deviations g = f - w (taichi_lbmdem/equilibrium.py); lattice uni
 
 import taichi as ti
 import taichi.math as tm
+
+from .equilibrium import equilibrium_polynomial
 
 
 @ti.func
@@ -52,7 +55,7 @@ def surface_target_velocity(u_wall: tm.vec2, u_probe: tm.vec2, depth: float, rea
 
 @ti.func
 def bfl_population(q: float, out_here: float, out_behind: float, in_here: float, moving: float,
-                   behind_ok: int) -> float:
+                   behind_ok: int, at_wall: float) -> float:
     """The population entering a fluid node x from the wall, along c_i (into the fluid), after
     its partner left x along c_o = -c_i towards the wall at link fraction q (BFL 2001):
 
@@ -60,17 +63,38 @@ def bfl_population(q: float, out_here: float, out_behind: float, in_here: float,
         q >= 1/2: g_i(x) = [g*_o(x) + (2q - 1) g*_i(x) + moving] / (2q)
 
     with g* post-collision values and moving = 6 w_i rho_0 c_i.u_w the moving-wall term. Where the
-    node behind x (x + c_i) holds no fluid, the q < 1/2 branch falls back to the half-way
-    bounce-back g*_o(x) + moving."""
+    node behind x (x + c_i) holds no fluid, the q < 1/2 branch has no second point; it then takes
+    ``at_wall``, the non-equilibrium bounce-back with the wall on the node (Zou & He, Phys.
+    Fluids 9, 1591, 1997; the single-node form of Guo, Zheng & Shi, Chin. Phys. 11, 366, 2002):
+
+        g_i(x) = g*_o(x) - g_o^eq(rho, u) + g_i^eq(rho, u_w),
+
+    rho, u the node's own. Its wall sits within q <= 1/2 of the node (half-way bounce-back's at
+    |1/2 - q|: the same first order), but it returns the wall's velocity, not the node's own
+    momentum reversed: between two walls under a link apart (touching discs) a node bouncing
+    its momentum off both would keep it for ever, and the discs' moving-wall terms, which answer
+    the force it exerts, make that period-2 mode grow by about (sum 6 w c c) / M per step."""
     value = 0.0
     if q < 0.5:
         if behind_ok != 0:
             value = 2.0 * q * out_here + (1.0 - 2.0 * q) * out_behind + moving
         else:
-            value = out_here + moving
+            value = at_wall
     else:
         value = (out_here + (2.0 * q - 1.0) * in_here + moving) / (2.0 * q)
     return value
+
+
+@ti.func
+def wall_node_population(out_here: float, weight: float, rho: float, cu_node: float, usq_node: float, cu_wall: float,
+                         usq_wall: float) -> float:
+    """Non-equilibrium bounce-back with the wall on the node (bfl_population's ``at_wall``):
+    g_i = g*_o - g_o^eq(rho, u) + g_i^eq(rho, u_w), with out_here = g*_o, weight = w_i = w_o,
+    cu_node = c_o.u, cu_wall = c_i.u_w and the squares |u|^2, |u_w|^2 (the deviations' rest
+    parts w_i drho cancel). At rest it is half-way bounce-back, g*_o; a node at equilibrium at the
+    wall's velocity gets g_i^eq(rho, u_w) (Galilean invariance)."""
+    return out_here + weight * rho * (equilibrium_polynomial(cu_wall, usq_wall)
+                                      - equilibrium_polynomial(cu_node, usq_node))
 
 
 @ti.func
