@@ -36,12 +36,12 @@ class Params:
     drive: str = "pressure"  # "pressure" (periodic pressure difference) or "force" (body force G)
     steps: int = 20000  # enough for ~5 viscous times H^2/nu at the defaults
     output_every: int = 500
-    # physical system (README, "Physical units"): 0 = not given; without dx_m, lattice units only
-    dx_m: float = 0.0  # node spacing [m]
-    fluid_viscosity_m2_s: float = 0.0  # kinematic viscosity nu [m^2/s]: dt = (tau - 1/2)/3 dx^2 / nu
-    time_step_s: float = 0.0  # or the time step dt [s], instead of the viscosity
+    # physical system (README, "Physical units"): None = not given; without dx_m, lattice units only
+    dx_m: float | None = None  # node spacing [m]
+    fluid_viscosity_m2_s: float | None = None  # kinematic viscosity nu [m^2/s]: dt = (tau - 1/2)/3 dx^2 / nu
+    time_step_s: float | None = None  # or the time step dt [s], instead of the viscosity
     fluid_density_kg_m3: float = 1000.0  # fluid density [kg/m^3] (water), the lattice density 1
-    dp_pa: float = 0.0  # pressure drop per period [Pa], instead of dp
+    dp_pa: float | None = None  # pressure drop per period [Pa], instead of dp
 
 
 def lattice(p: Params) -> Params:

@@ -127,15 +127,15 @@ class Params:
     scale: float = 1.0  # nodes per length relative to the above; diffusive scaling (docstring, "Scale")
     perturbation: float = 0.0  # ensemble member: largest displacement of each fine [fine diameters]; 0: none
     perturbation_seed: int = 0  # ensemble member: seed of the displacements (the layout stays seed's)
-    # physical system (README, "Physical units"): 0 = not given; without dx_m, lattice units only
-    dx_m: float = 0.0  # node spacing [m] at scale 1 (x 1/scale)
-    fluid_viscosity_m2_s: float = 0.0  # kinematic viscosity nu [m^2/s]: dt = (tau - 1/2)/3 dx^2 / nu
-    time_step_s: float = 0.0  # or the time step dt [s] at scale 1 (x 1/scale^2), instead of the viscosity
+    # physical system (README, "Physical units"): None = not given; without dx_m, lattice units only
+    dx_m: float | None = None  # node spacing [m] at scale 1 (x 1/scale)
+    fluid_viscosity_m2_s: float | None = None  # kinematic viscosity nu [m^2/s]: dt = (tau - 1/2)/3 dx^2 / nu
+    time_step_s: float | None = None  # or the time step dt [s] at scale 1 (x 1/scale^2), instead of the viscosity
     fluid_density_kg_m3: float = 1000.0  # fluid density rho_f [kg/m^3] (water), the lattice density 1
-    dp1_pa: float = 0.0  # model 1's pressure drop per period [Pa], instead of dp1 (model 2: x 2.5)
-    fine_diameter_um: float = 0.0  # [micrometres], instead of fine_diameter
-    grain_diameter_um: float = 0.0  # [micrometres], instead of grain_diameter (the grains' centres stay)
-    impact_speed_m_s: float = 0.0  # DEM reference impact speed [m/s], instead of impact_speed
+    dp1_pa: float | None = None  # model 1's pressure drop per period [Pa], instead of dp1 (model 2: x 2.5)
+    fine_diameter_um: float | None = None  # [micrometres], instead of fine_diameter
+    grain_diameter_um: float | None = None  # [micrometres], instead of grain_diameter (the grains' centres stay)
+    impact_speed_m_s: float | None = None  # DEM reference impact speed [m/s], instead of impact_speed
 
 
 def lattice(p: Params) -> Params:

@@ -1,7 +1,7 @@
 """Pressure-driven flow through a rock given as a segmented image, with or without fines.
 
 The rock is an image (PNG or TIFF), one node per pixel, read by ``Scene.obstacle_from_image``:
-solid where the grey level is above ``threshold`` (negative: Otsu's threshold), ``invert`` for
+solid where the grey level is above ``threshold`` (none: Otsu's threshold), ``invert`` for
 images with dark grains; ``origin=upper``: image row 0 is the top of the domain, y = ny - 1.
 ``nodes_per_pixel=n`` refines the lattice under the same image (each pixel n x n nodes; keep the
 Reynolds number with dp / n^2). Features thinner than 3 nodes are cleaned (``clean``; what
@@ -62,7 +62,7 @@ class Params:
     image: str = ""  # segmented PNG or TIFF, one pixel per node; "": scenes/data/rock.png
     nx: int = 192  # nodes along x: the image's columns
     ny: int = 96  # nodes along y: the image's rows
-    threshold: float = -1.0  # grey level above which a pixel is solid; negative: Otsu's threshold
+    threshold: float | None = None  # grey level above which a pixel is solid; None: Otsu's threshold
     invert: bool = False  # solid at or below the threshold (dark grains) instead
     origin: str = "upper"  # upper: image row 0 is the top (y = ny - 1); lower: row 0 is y = 0
     clean: bool = True  # clean features thinner than 3 nodes (README, "Rock from an image")
@@ -199,7 +199,7 @@ def build(p: Params) -> Scene:
     walls = {Face.BOTTOM: Wall(), Face.TOP: Wall()} if p.side_walls else {}
     scene = Scene("rock_image", p.nx, p.ny, p.tau, steps=p.steps, collision=p.collision, streaming=p.streaming,
                   walls=walls, pressure_drop=p.dp, output_every=p.output_every)
-    solid = scene.obstacle_from_image(image_path(p), threshold=None if p.threshold < 0 else p.threshold,
+    solid = scene.obstacle_from_image(image_path(p), threshold=p.threshold,
                                       invert=p.invert, origin=p.origin, clean=p.clean,
                                       nodes_per_pixel=p.nodes_per_pixel)
     domain = scene.fluid.domain()

@@ -118,15 +118,15 @@ class Params:
     scale: float = 1.0  # nodes per length relative to the above; diffusive scaling (docstring, "Scale")
     perturbation: float = 0.0  # ensemble member: largest displacement of each disc [mean diameters]; 0: none
     perturbation_seed: int = 0  # ensemble member: seed of the displacements (the packing stays seed's)
-    # physical system (README, "Physical units"): 0 = not given; without dx_m, lattice units only
-    dx_m: float = 0.0  # node spacing [m] at scale 1 (x 1/scale)
-    fluid_viscosity_m2_s: float = 0.0  # kinematic viscosity nu [m^2/s]: dt = (tau - 1/2)/3 dx^2 / nu
-    time_step_s: float = 0.0  # or the time step dt [s] at scale 1 (x 1/scale^2), instead of the viscosity
+    # physical system (README, "Physical units"): None = not given; without dx_m, lattice units only
+    dx_m: float | None = None  # node spacing [m] at scale 1 (x 1/scale)
+    fluid_viscosity_m2_s: float | None = None  # kinematic viscosity nu [m^2/s]: dt = (tau - 1/2)/3 dx^2 / nu
+    time_step_s: float | None = None  # or the time step dt [s] at scale 1 (x 1/scale^2), instead of the viscosity
     fluid_density_kg_m3: float = 1000.0  # fluid density rho_f [kg/m^3] (water), the lattice density 1
-    gravity_m_s2: float = 0.0  # g [m/s^2], instead of gravity
-    diameter_um: float = 0.0  # mean disc diameter [micrometres], instead of diameter
-    particle_density_kg_m3: float = 0.0  # disc density rho_s [kg/m^3], instead of density (= rho_s / rho_f)
-    impact_speed_m_s: float = 0.0  # DEM reference impact speed [m/s], instead of impact_speed
+    gravity_m_s2: float | None = None  # g [m/s^2], instead of gravity
+    diameter_um: float | None = None  # mean disc diameter [micrometres], instead of diameter
+    particle_density_kg_m3: float | None = None  # disc density rho_s [kg/m^3], instead of density (= rho_s / rho_f)
+    impact_speed_m_s: float | None = None  # DEM reference impact speed [m/s], instead of impact_speed
 
 
 def lattice(p: Params) -> Params:

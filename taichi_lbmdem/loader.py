@@ -7,6 +7,7 @@ import importlib.util
 import math
 import sys
 import traceback
+import types
 import typing
 from pathlib import Path
 
@@ -55,6 +56,12 @@ def _describe(exc: BaseException, path: Path) -> str:
 
 def _convert(key: str, text: str, kind, option: str = "--set"):
     origin = typing.get_origin(kind)
+    if origin in (typing.Union, types.UnionType) and type(None) in typing.get_args(kind):
+        # an optional field (``float | None``): "none" gives None, anything else the other type
+        if text.lower() in ("none", "null"):
+            return None
+        (kind,) = [arg for arg in typing.get_args(kind) if arg is not type(None)]
+        origin = typing.get_origin(kind)
     try:
         if kind is bool or kind == "bool":
             low = text.lower()

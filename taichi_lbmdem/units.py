@@ -161,43 +161,43 @@ class SIParameter:
 
 def physical_system(p) -> UnitConverter | None:
     """The converter a scene's Params declare at scale 1, or None (lattice units only) where
-    ``p.dx_m`` is 0. Fields read: dx_m [m], exactly one of fluid_viscosity_m2_s [m^2/s] (dt from
-    ``p.tau``) and time_step_s [s], fluid_density_kg_m3 [kg/m^3]."""
+    ``p.dx_m`` is None. Fields read: dx_m [m], exactly one of fluid_viscosity_m2_s [m^2/s] (dt
+    from ``p.tau``) and time_step_s [s], fluid_density_kg_m3 [kg/m^3]; None: not given."""
     dx, nu, dt = p.dx_m, p.fluid_viscosity_m2_s, p.time_step_s
     for name, value in (("dx_m", dx), ("fluid_viscosity_m2_s", nu), ("time_step_s", dt)):
-        if not (math.isfinite(value) and value >= 0.0):
-            raise ConfigError(f"{name}={value} must be >= 0 (0: not given); use e.g. --set {name}=1e-5")
-    if dx == 0.0:
+        if value is not None and not (math.isfinite(value) and value > 0.0):
+            raise ConfigError(f"{name}={value} must be > 0 (or none: not given); use e.g. --set {name}=1e-5")
+    if dx is None:
         for name, value in (("fluid_viscosity_m2_s", nu), ("time_step_s", dt)):
-            if value:
+            if value is not None:
                 raise ConfigError(f"{name}={value} needs the node spacing: add --set dx_m=... [m]")
         return None
-    if nu and dt:
+    if nu is not None and dt is not None:
         raise ConfigError(f"fluid_viscosity_m2_s={nu} and time_step_s={dt} both set the time step (with tau); "
                           "give one of them")
-    if not (nu or dt):
+    if nu is None and dt is None:
         raise ConfigError(f"dx_m={dx} needs the time scale: add --set fluid_viscosity_m2_s=... [m^2/s] "
                           "(dt from tau) or --set time_step_s=... [s]")
     rho = _positive("fluid_density_kg_m3", p.fluid_density_kg_m3, "kg/m^3")
-    if nu:
+    if nu is not None:
         return UnitConverter.from_viscosity(dx, nu, p.tau, rho)
     return UnitConverter(dx=dx, dt=dt, rho=rho)
 
 
 def check_si_fields(p, table: Mapping[str, SIParameter], given: Collection[str] = ()) -> None:
-    """ConfigError (one line, naming both) where an SI field of ``table`` is set (non-zero) and so
+    """ConfigError (one line, naming both) where an SI field of ``table`` is set (not None) and so
     is its lattice field: named in ``given`` (the keys a user gave) or differing from its default."""
     defaults = {f.name: f.default for f in dataclasses.fields(p)}
     for name, si in table.items():
         value, lattice = getattr(p, name), getattr(p, si.lattice)
-        if value and (si.lattice in given or lattice != defaults[si.lattice]):
+        if value is not None and (si.lattice in given or lattice != defaults[si.lattice]):
             raise ConfigError(f"{si.lattice}={lattice} [lattice units] and {name}={value} [{si.unit}] both set "
                               f"the {si.lattice}; give one of them (--set {name}=... or {si.lattice}=...)")
 
 
 def lattice_params(p, table: Mapping[str, SIParameter]):
-    """``p`` with every SI field of ``table`` that is set (non-zero) converted, at scale 1, into
-    its lattice field, and reset to 0: the lattice Params the scene runs (itself where none is
+    """``p`` with every SI field of ``table`` that is set (not None) converted, at scale 1, into
+    its lattice field, and reset to None: the lattice Params the scene runs (itself where none is
     set). Refused (ConfigError) where a lattice field is given too (:func:`check_si_fields`) or
     an SI field is given without a physical system."""
     check_si_fields(p, table)
@@ -205,13 +205,13 @@ def lattice_params(p, table: Mapping[str, SIParameter]):
     changes = {}
     for name, si in table.items():
         value = getattr(p, name)
-        if not value:
+        if value is None:
             continue
         if system is None:
             raise ConfigError(f"{name}={value} [{si.unit}] needs the physical system: add --set dx_m=... [m] "
                               "and fluid_viscosity_m2_s=... [m^2/s] (or time_step_s=... [s])")
         changes[si.lattice] = system.to_lattice(si.quantity, value * si.factor)
-        changes[name] = 0.0
+        changes[name] = None
     return dataclasses.replace(p, **changes) if changes else p
 
 

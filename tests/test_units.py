@@ -14,7 +14,7 @@ import pytest
 from taichi_lbmdem import scaling
 from taichi_lbmdem.cli import main
 from taichi_lbmdem.errors import ConfigError
-from taichi_lbmdem.loader import build_scene, load_scene_module
+from taichi_lbmdem.loader import apply_overrides, build_scene, load_scene_module
 from taichi_lbmdem.units import Quantity, UnitConverter, viscosity_from_tau
 
 from .conftest import FP
@@ -177,7 +177,11 @@ def test_sediment_in_si_is_the_lattice_scene(scale):
     assert record["parameters"]["diameter"]["unit"] == "um"
     module = load_scene_module(scene_path("sediment"))
     params = module.Params(dx_m=1e-5, fluid_viscosity_m2_s=1e-6, diameter_um=70.0)
-    assert module.lattice(params) == dataclasses.replace(params, diameter_um=0.0, diameter=70.0 * 1e-6 / 1e-5)
+    assert module.lattice(params) == dataclasses.replace(params, diameter_um=None, diameter=70.0 * 1e-6 / 1e-5)
+    # an SI zero is a value, not "not given" (that is None, --set gravity_m_s2=none)
+    weightless = module.Params(dx_m=1e-5, fluid_viscosity_m2_s=1e-6, gravity_m_s2=0.0)
+    assert module.lattice(weightless).gravity == 0.0
+    assert apply_overrides(module.Params, ["gravity_m_s2=none", "dx_m=1e-5"]).gravity_m_s2 is None
 
 
 def test_porous_and_poiseuille_in_si_are_the_lattice_scenes():
@@ -231,7 +235,8 @@ def test_lattice_runs_have_no_units():
     ("poiseuille", ["dx_m=1e-5", "fluid_viscosity_m2_s=1e-6", "time_step_s=1e-5"],
      ["fluid_viscosity_m2_s=1e-06", "time_step_s=1e-05", "give one"]),
     ("sediment", ["time_step_s=1e-5"], ["time_step_s=1e-05", "dx_m"]),
-    ("sediment", ["dx_m=-1e-5"], ["dx_m=-1e-05", ">= 0"]),
+    ("sediment", ["dx_m=-1e-5"], ["dx_m=-1e-05", "> 0"]),
+    ("sediment", ["dx_m=0", "fluid_viscosity_m2_s=1e-6"], ["dx_m=0.0", "> 0"]),
     ("porous", ["dx_m=1e-5", "time_step_s=1e-5", "fluid_density_kg_m3=0"], ["fluid_density_kg_m3=0.0", "kg/m^3"]),
 ])
 def test_conflicting_or_incomplete_units_are_one_line_exit_2(scene, given, words, tmp_path, capsys):
