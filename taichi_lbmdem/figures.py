@@ -61,7 +61,6 @@ log = logging.getLogger(__name__)
 FRAMES_STEM, PARTICLES_STEM = "frames", "particles"
 FRAMES_FILE = "frames.npz"
 PARTICLES_FILE = "particles.npz"
-FIG6_CROP: Crop = (80, 185, 0, 100)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -607,11 +606,12 @@ def fig4_sheet(run: FigureRun, *, columns: int = 4, pixels_per_node: int = 4, fi
 
 
 def figure6(run_dir_model1: str | os.PathLike, run_dir_model2: str | os.PathLike, steps: list[int],
-            out: str | os.PathLike, crop: Crop = FIG6_CROP, *, pixels_per_node: int = 4, field: str = "velocity",
+            out: str | os.PathLike, crop: Crop | None = None, *, pixels_per_node: int = 4, field: str = "velocity",
             scale: ColourScale = GLOBAL_SCALE, strict: bool = False) -> Path:
     """Fines through porous rock (paper fig. 6) of two run directories (model 1, model 2),
     written as PNG, PDF or SVG by the extension of ``out``: see :func:`fig6_sheet`. crop: the
-    lattice window (x0, x1, y0, y1), half-open. Missing steps as in :func:`figure4`."""
+    lattice window (x0, x1, y0, y1), half-open; default the saved window (the porous scene saves
+    the paper's x = 80-185, scaled by its ``scale``). Missing steps as in :func:`figure4`."""
     figure_format(out)
     runs = [FigureRun.open(run_dir, steps, crop, strict) for run_dir in (run_dir_model1, run_dir_model2)]
     return fig6_sheet(runs, pixels_per_node=pixels_per_node, field=field, scale=scale).write(out)
@@ -794,7 +794,8 @@ def make_parser() -> argparse.ArgumentParser:
     fig6 = sub.add_parser("fig6", parents=[common], help="fines through porous rock, two models (paper fig. 6)")
     fig6.add_argument("run1", help="model 1 run directory")
     fig6.add_argument("run2", help="model 2 run directory")
-    fig6.add_argument("--crop", type=_crop, default=FIG6_CROP, help="x0,x1,y0,y1 lattice window (default 80,185,0,100)")
+    fig6.add_argument("--crop", type=_crop, default=None,
+                      help="x0,x1,y0,y1 lattice window (default: the saved one, the paper's x = 80-185 at any scale)")
     sweep = sub.add_parser("sweep", help="a sweep's diagnostics against time, mean and 95 %% band per point, and "
                                          "for two grid parameters a map of a final diagnostic")
     sweep.add_argument("dir", help="sweep directory (the --out of python -m taichi_lbmdem.sweep)")
