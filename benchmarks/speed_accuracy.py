@@ -25,10 +25,28 @@ Validation cases (the test suite's, each against a stated reference):
   (the contact law is built to give e exactly in continuous time). Knob: DEM sub-steps per fluid
   step. Time unit: the contact duration t_c.
 
+- ``dense_array``: the doubly periodic square array of fixed cylinders at solid fraction c = 0.3
+  (cell L = round(D sqrt(pi / c) / 2), benchmarks/square_array.py's set-up: tau = 1, body force
+  1e-6, run to steady state), at ``positions`` = 4 seeded sub-node grain positions (seed 11).
+  Error: the mean over the positions of |F/(mu U) / F_SA - 1| against Sangani & Acrivos (1982)
+  (validation.square_array_drag), the smallest and largest drawn as error bars. f64 (the
+  square-array benchmark's precision: Stokes flow, U ~ 1e-5). Timing: a fixed grain at the first
+  position (the held mobile grain that serves the positions is reconstructed every step). Time
+  unit: D^2 / nu.
+
 Knobs of the coupled cases: resolution D (disc diameter in lattice units; 6 = the porous fines,
 the sediment uses 7), quadrature points N, stress-circle offset delta, precision. The defaults
 (the base run that the other knobs vary from): D = 6, N = 400 (SurfaceStressConfig), delta = 1,
 f32, automatic sub-steps.
+
+The coupling is a knob of the coupled cases (``--couplings``, default all four: inamuro,
+inamuro_exact, bounce_back, psm): each coupling gets its own resolution curve (D from
+``--diameters``, the dense array's from ``--array-diameters``; N = 400 and delta = 1 for the two
+Inamuro couplings, f32 but the dense array), drawn in assets/<name>_couplings.png, one panel per case. The
+drag case's error is the reported force against the momentum balance (a consistency check of the
+force, not the drag at a flow rate: the dense array is that); the shear reference, when several
+couplings ran, is the mean over the couplings of their finest runs (their spread is its
+uncertainty).
 
 The collision operator is a knob of the Poiseuille, drag and settling cases (``--operators``,
 default bgk,trt,mrt): each operator other than BGK gets its own resolution curve (H, or D with
@@ -46,7 +64,7 @@ cost per step is the best chunk (other workers share the cores), ``wall_seconds`
 cost x steps.
 
 Writes benchmarks/out/speed_accuracy.csv and .json, assets/speed_accuracy_cases.png and
-assets/speed_accuracy_experiments.png (``--name`` changes the stem, so that a run of a few cases,
+assets/speed_accuracy_experiments.png, and with the coupled cases assets/speed_accuracy_couplings.png (``--name`` changes the stem, so that a run of a few cases,
 e.g. the operator comparison, does not replace the full run's files; the experiments chart is
 drawn only when an experiment ran).
 """
@@ -74,11 +92,15 @@ SCENES = ROOT / "scenes"
 
 VALIDATION = ("poiseuille", "drag", "settling", "shear", "dem")
 EXPERIMENTS = ("sediment", "porous")
+COUPLED = ("drag", "settling", "shear", "dense_array")  # the cases with a coupling knob
+COUPLINGS = ("inamuro", "inamuro_exact", "bounce_back", "psm")
+ARRAY_FRACTION, ARRAY_SEED, ARRAY_TOLERANCE = 0.3, 11, 1e-5  # dense_array: c, position seed, steadiness
 BASE = {  # the default settings each knob varies from
     "poiseuille": {"H": 32, "collision": "bgk"},  # scenes/poiseuille.py: ny = 33
-    "drag": {"D": 6.0, "points": 400, "offset": 1.0, "collision": "bgk"},
-    "settling": {"D": 6.0, "points": 400, "offset": 1.0, "collision": "bgk"},
-    "shear": {"D": 6.0, "points": 400, "offset": 1.0},
+    "drag": {"D": 6.0, "points": 400, "offset": 1.0, "collision": "bgk", "coupling": "inamuro"},
+    "settling": {"D": 6.0, "points": 400, "offset": 1.0, "collision": "bgk", "coupling": "inamuro"},
+    "shear": {"D": 6.0, "points": 400, "offset": 1.0, "coupling": "inamuro"},
+    "dense_array": {"D": 8.0, "positions": 4, "coupling": "inamuro"},
     "dem": {"substeps": "auto"},
     "sediment": {"points": 100},  # the scenes' stress_points
     "porous": {"points": 100},
@@ -88,6 +110,7 @@ TIME_UNIT = {
     "drag": "D^2/nu",
     "settling": "D^2/nu",
     "shear": "D^2/nu",
+    "dense_array": "D^2/nu",
     "dem": "t_c (contact duration)",
     "sediment": "D^2/nu (D = 7)",
     "porous": "D^2/nu (D = 6, fines)",
@@ -97,6 +120,7 @@ ERROR_DEFINITION = {
     "drag": "|F / (dp ny) - 1| (momentum balance of the periodic cell)",
     "settling": "|U / U_Faxen - 1| (Faxen 1946 cylinder between plates)",
     "shear": "|Omega / Omega_ref - 1|, Omega_ref = Richardson extrapolation of the f32 resolution sweep",
+    "dense_array": "mean over 4 grain positions of |F/(mu U) / F_SA - 1| (Sangani & Acrivos 1982, c = 0.3)",
     "dem": "max over 3 impacts of |e_measured / e - 1|, e = 0.5 the input restitution",
     "sediment": "|bed_porosity - bed_porosity_ref|, ref = f64, N = 400",
     "porous": "|penetration_mean - ref| / D_fine, ref = f64, N = 400",
@@ -183,10 +207,15 @@ def case_poiseuille(cfg: dict) -> dict:
             "physical_time": steps * nu / h**2, **clock.result(steps)}
 
 
-def _disc_stress(cfg):
+def _disc_options(cfg) -> dict:
+    """add_particles' coupling and, for the Inamuro couplings, their SurfaceStressConfig."""
+    from taichi_lbmdem.boundary import CouplingKind
     from taichi_lbmdem.coupling import SurfaceStressConfig
 
-    return SurfaceStressConfig(points=int(cfg["points"]), offset=float(cfg["offset"]))
+    coupling = cfg.get("coupling", "inamuro")
+    stress = (SurfaceStressConfig(points=int(cfg["points"]), offset=float(cfg["offset"]))
+              if CouplingKind(coupling).wall_layers else None)
+    return {"coupling": coupling, "stress": stress}
 
 
 def case_drag(cfg: dict) -> dict:
@@ -201,7 +230,7 @@ def case_drag(cfg: dict) -> dict:
     dp = 1e-3 * (40.0 / n) ** 2  # diffusive scaling: Re fixed
     steps = int(round(9000 * (n / 40.0) ** 2))  # 0.94 n^2/nu
     scene = Scene("drag", n, n, tau, steps=steps, pressure_drop=dp, collision=cfg["collision"])
-    scene.add_particles([n / 2], [n / 2], [d], [1.0], fixed=[True], fixed_forces=True, stress=_disc_stress(cfg))
+    scene.add_particles([n / 2], [n / 2], [d], [1.0], fixed=[True], fixed_forces=True, **_disc_options(cfg))
     sim = Simulation(scene)
     compile_first(sim)
     clock = Clock()
@@ -227,7 +256,7 @@ def case_settling(cfg: dict) -> dict:
     nu = (tau - 0.5) / 3.0
     g = 1e-5 / s**3  # U ~ g a^2 / nu ~ 1 / a: Re = U D / nu fixed (0.013)
     scene = Scene("settle", nx, ny, tau, walls={face: Wall() for face in Face}, collision=cfg["collision"])
-    scene.add_particles([gap / 2], [0.75 * (ny - 1)], [d], [rho_s], gravity=(0.0, -g), stress=_disc_stress(cfg))
+    scene.add_particles([gap / 2], [0.75 * (ny - 1)], [d], [rho_s], gravity=(0.0, -g), **_disc_options(cfg))
     sim = Simulation(scene)
     compile_first(sim)
     clock = Clock()
@@ -267,7 +296,7 @@ def case_shear(cfg: dict) -> dict:
     u = np.zeros((nx, ny, 2))
     u[:, :, 0] = (-velocity + 2 * velocity * y / height)[None, :]
     scene.set_initial(1.0, u)
-    scene.add_particles([nx / 2], [height / 2], [d], [1.0], stress=_disc_stress(cfg))
+    scene.add_particles([nx / 2], [height / 2], [d], [1.0], **_disc_options(cfg))
     sim = Simulation(scene)
     compile_first(sim)
     clock = Clock()
@@ -279,6 +308,45 @@ def case_shear(cfg: dict) -> dict:
     # error against the Richardson reference is filled in by the parent; against gamma/2 here
     return {"measured": ratio, "reference": None, "error": None, "error_vs_half_gamma": abs(ratio - 1.0),
             "steps": steps, "nodes": nx * ny, "physical_time": steps * nu / d**2, **clock.result(steps)}
+
+
+def case_dense_array(cfg: dict) -> dict:
+    """The square array at c = ARRAY_FRACTION (benchmarks/square_array.py's cell), each seeded grain
+    position run to steady state by validation.square_array_drags; the cost per step timed on its
+    Simulation before the runs (the held mobile grain is reconstructed every step: a fixed grain
+    would cost at most that)."""
+    from taichi_lbmdem import validation
+    from taichi_lbmdem.errors import ConfigError
+
+    d, coupling, c, tau = float(cfg["D"]), cfg["coupling"], ARRAY_FRACTION, 1.0
+    nu = validation.viscosity(tau)
+    cell = validation.square_array_cell(c, d)
+    shifts = np.random.default_rng(ARRAY_SEED).uniform(-0.5, 0.5, (int(cfg["positions"]), 2))
+    clock = None
+
+    def timed(sim):
+        nonlocal clock
+        if clock is None:  # the first Simulation
+            compile_first(sim)
+            clock = Clock()
+            clock.chunks(sim.advance, 1000, count=4)
+            clock.extra(sim.advance, seconds=0.2, batches=2)
+
+    try:
+        runs = validation.square_array_drags(coupling, c, cell, shifts, tau, tolerance=ARRAY_TOLERANCE,
+                                             on_built=timed)
+    except ConfigError:  # a period too short for the held mobile grain: one fixed grain per position
+        runs = validation.square_array_drags(coupling, c, cell, shifts, tau, tolerance=ARRAY_TOLERANCE, held=False,
+                                             on_built=timed)
+    reference = validation.square_array_drag(c)
+    signed = [drag / reference - 1.0 for drag, _, _ in runs]
+    errors = [abs(e) for e in signed]
+    steps = int(round(np.mean([n for _, _, n in runs])))
+    return {"measured": float(np.mean([drag for drag, _, _ in runs])), "reference": reference,
+            "error": float(np.mean(errors)), "error_min": min(errors), "error_max": max(errors),
+            "signed_errors": signed, "shifts": shifts.tolist(), "cell": cell,
+            "diameter": validation.array_diameter(c, cell), "steps": steps, "nodes": cell * cell,
+            "physical_time": steps * nu / d**2, **clock.result(steps)}
 
 
 DEM_E, DEM_V, DEM_R = 0.5, 0.01, 2.0
@@ -374,6 +442,7 @@ CASES = {
     "drag": case_drag,
     "settling": case_settling,
     "shear": case_shear,
+    "dense_array": case_dense_array,
     "dem": case_dem,
     "sediment": lambda cfg: case_experiment("sediment", cfg),
     "porous": lambda cfg: case_experiment("porous", cfg),
@@ -434,12 +503,15 @@ def plan(quick: bool, args) -> list[tuple[str, int, list[dict]]]:
     jobs = []
     if quick:
         res_d, points, offsets, hs = [6.0, 12.0], [25], [], [8, 16]
-        substeps = [1, 20]
+        substeps, array_d = [1, 20], [8.0, 12.0]
     else:
         res_d, points, offsets, hs = [6.0, 9.0, 12.0, 18.0, 24.0], [25, 50, 100, 200], [2.0, 3.0], \
             [4, 8, 16, 32, 64, 128]
-        substeps = [1, 2, 3, 10, 20, 40]
+        substeps, array_d = [1, 2, 3, 10, 20, 40], [8.0, 12.0, 16.0, 24.0]
+    res_d = args.diameters or res_d
+    array_d = args.array_diameters or array_d
     cases = args.cases.split(",")
+    couplings = args.couplings.split(",")
     others = [op for op in args.operators.split(",") if op and op != "bgk"]
     if "poiseuille" in cases:
         for fp in (32, 64):
@@ -458,9 +530,15 @@ def plan(quick: bool, args) -> list[tuple[str, int, list[dict]]]:
         if case != "shear":
             runs += [{"knob": "resolution", "value": d, "collision": op} for op in others for d in res_d
                      if not (case == "settling" and d > 18)]
+        # the other couplings' resolution curves (BGK, f32; the Inamuro curve is the one above)
+        runs += [{"knob": "resolution", "value": d, "coupling": cp} for cp in couplings if cp != "inamuro"
+                 for d in res_d if not (case == "settling" and d > 18)]
         jobs.append((case, 32, runs))
         if not quick:
             jobs.append((case, 64, [{"knob": "fp", "value": 64}]))
+    if "dense_array" in cases:
+        for cp in couplings:  # f64, one subprocess per coupling
+            jobs.append(("dense_array", 64, [{"knob": "resolution", "value": d, "coupling": cp} for d in array_d]))
     if "dem" in cases:
         auto_runs = [{"knob": "default"}] + [{"knob": "substeps", "value": s} for s in substeps]
         jobs.append(("dem", 32, auto_runs))
@@ -547,8 +625,28 @@ def finish_errors(rows: list[dict]) -> dict:
     """Fill in the errors that need a reference from other runs; returns the references used."""
     refs = {}
     shear = [r for r in rows if r["case"] == "shear" and "failed" not in r]
-    res = [r for r in shear if r["fp"] == 32 and r["knob"] in ("resolution", "default")
-           and r["config"]["points"] == BASE["shear"]["points"] and r["config"]["offset"] == BASE["shear"]["offset"]]
+    res_all = [r for r in shear if r["fp"] == 32 and r["knob"] in ("resolution", "default")
+               and r["config"]["points"] == BASE["shear"]["points"]
+               and r["config"]["offset"] == BASE["shear"]["offset"]]
+    res = [r for r in res_all if coupling_of(r) == "inamuro"]
+    by_coupling = {}
+    for r in res_all:
+        by_coupling.setdefault(coupling_of(r), []).append(r)
+    if len(by_coupling) > 1:  # the set-up's converged Omega: the mean of every coupling's finest run
+        finest = {cp: max(rs, key=lambda r: r["config"]["D"]) for cp, rs in by_coupling.items()}
+        values = [r["measured"] for r in finest.values()]
+        value = float(np.mean(values))
+        ERROR_DEFINITION["shear"] = ("|Omega / Omega_ref - 1|, Omega_ref = the mean over the couplings of "
+                                     "their finest runs")
+        refs["shear"] = {"omega_over_half_gamma": value, "order": None,
+                         "what": "the mean over the couplings of their finest f32 runs (N = 400, delta = 1)",
+                         "finest": {cp: {"D": r["config"]["D"], "omega_over_half_gamma": r["measured"]}
+                                    for cp, r in finest.items()},
+                         "spread_of_couplings": max(values) - min(values)}
+        for r in shear:
+            r["reference"] = value
+            r["error"] = abs(r["measured"] / value - 1.0)
+        res = []  # no second reference
     if len(res) >= 2:
         value, p, fitted = richardson([1.0 / r["config"]["D"] for r in res], [r["measured"] for r in res],
                                       with_status=True)
@@ -595,6 +693,10 @@ def pareto(points: list[tuple[float, float]]) -> list[int]:
             front.append(i)
             best = points[i][1]
     return front
+
+
+def coupling_of(r: dict) -> str:
+    return r.get("config", {}).get("coupling", "inamuro")
 
 
 def curve_key(r: dict) -> str:
@@ -692,6 +794,77 @@ def panel(ax, case: str, rows: list[dict]) -> list[dict]:
     return front
 
 
+COUPLING_STYLE = {"inamuro": ("tab:blue", "o"), "inamuro_exact": ("tab:orange", "s"),
+                  "bounce_back": ("tab:green", "^"), "psm": ("tab:red", "D")}
+
+
+def coupling_curve(case: str, rows: list[dict], coupling: str) -> list[dict]:
+    """The coupling's resolution curve of a case: its runs at the base settings but D (BGK; N = 400,
+    delta = 1; f32, the dense array f64), by D."""
+    base = BASE[case]
+    out = [r for r in rows if r["case"] == case and "failed" not in r and r.get("error") is not None
+           and coupling_of(r) == coupling and r["knob"] in ("resolution", "default")
+           and r["config"].get("collision", "bgk") == "bgk"
+           and all(r["config"].get(k) == base[k] for k in ("points", "offset") if k in base)
+           and r["fp"] == (64 if case == "dense_array" else 32)]
+    return sorted(out, key=lambda r: r["config"]["D"])
+
+
+def coupling_panel(ax, case: str, rows: list[dict]) -> None:
+    """One curve per coupling: wall seconds per D^2/nu against the error, each point labelled by D;
+    the dense array with error bars from the smallest to the largest error over the positions."""
+    drawn = False
+    for coupling in dict.fromkeys(coupling_of(r) for r in rows if r["case"] == case):
+        members = coupling_curve(case, rows, coupling)
+        if not members:
+            continue
+        colour, marker = COUPLING_STYLE.get(coupling, ("k", "o"))
+        xs = [r["wall_per_physical_time"] for r in members]
+        ys = [max(r["error"], 1e-16) for r in members]
+        if case == "dense_array":
+            lower = [y - max(r["error_min"], 1e-16) for r, y in zip(members, ys)]
+            upper = [r["error_max"] - y for r, y in zip(members, ys)]
+            ax.errorbar(xs, ys, yerr=[lower, upper], color=colour, marker=marker, linewidth=0.8, markersize=5,
+                        capsize=3, label=coupling)
+        else:
+            ax.plot(xs, ys, color=colour, marker=marker, linewidth=0.8, markersize=5, label=coupling)
+        for r, x, y in zip(members, xs, ys):
+            ax.annotate(f"{r['config']['D']:g}", (x, y), textcoords="offset points", xytext=(3, 3), fontsize=6)
+        drawn = True
+    failed = sorted({f"{coupling_of(r)} D = {r.get('value')}" for r in rows if r["case"] == case and "failed" in r})
+    if failed:
+        ax.text(0.02, 0.02, "failed: " + "; ".join(failed), transform=ax.transAxes, fontsize=6, va="bottom")
+    if not drawn:
+        ax.set_title(f"{case}: no runs")
+        return
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel(f"wall seconds per {TIME_UNIT[case]}")
+    ax.set_ylabel("error: relative" + (" (bars: min - max over the positions)" if case == "dense_array" else ""))
+    ax.set_title(f"{case}: {ERROR_DEFINITION[case]}", fontsize=7)
+    ax.grid(True, which="both", alpha=0.25)
+    ax.legend(fontsize=7, loc="best", title="coupling (labels: D)", title_fontsize=7)
+
+
+def plot_couplings(rows: list[dict], name: str, threads: int, load: float, fast: bool) -> bool:
+    """assets/<name>_couplings.png: one panel per coupled case that ran, one curve per coupling."""
+    import matplotlib.pyplot as plt
+
+    shown = [case for case in COUPLED if any(r["case"] == case for r in rows)]
+    if not shown or len({coupling_of(r) for r in rows if r["case"] in shown}) < 2:
+        return False
+    fig, axes = plt.subplots(1, len(shown), figsize=(5.2 * len(shown), 4.6), squeeze=False)
+    for ax, case in zip(axes[0], shown):
+        coupling_panel(ax, case, rows)
+    fig.suptitle(f"speed against accuracy per coupling (resolution D; BGK, N = 400, delta = 1; f32, the dense array "
+                 f"f64; cost = best chunk, compilation excluded; {threads} thread(s), load {load:.1f} before"
+                 + ("; kernels built without optimisation, TAICHI_LBMDEM_FAST_COMPILE=1)" if fast else ")"),
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(ASSETS / f"{name}_couplings.png", dpi=100)
+    return True
+
+
 def describe(r: dict) -> str:
     c = r.get("config", {})
     if r["case"] == "poiseuille":
@@ -701,19 +874,36 @@ def describe(r: dict) -> str:
         return f"substeps={r['value']} f{r['fp']}"
     if r["case"] in EXPERIMENTS:
         return f"N={c.get('points')} f{r['fp']}"
+    if r["case"] == "dense_array":
+        return f"D={c.get('D'):g} {coupling_of(r)} f{r['fp']}"
     op = "" if c.get("collision", "bgk") == "bgk" else f" {c['collision'].upper()}"
-    return f"D={c.get('D'):g} N={c.get('points')} delta={c.get('offset'):g} f{r['fp']}{op}"
+    cp = "" if coupling_of(r) == "inamuro" else f" {coupling_of(r)}"
+    return f"D={c.get('D'):g} N={c.get('points')} delta={c.get('offset'):g} f{r['fp']}{op}{cp}"
+
+
+def fast_compile_requested() -> bool:
+    from taichi_lbmdem.runtime import fast_compile_requested as requested
+
+    return requested()
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smoke run: fewer values, shorter experiments")
     parser.add_argument("--threads", type=int, default=1, help="CPU threads per run (default 1)")
-    parser.add_argument("--cases", default=",".join(VALIDATION + EXPERIMENTS))
+    parser.add_argument("--cases", default=",".join(VALIDATION + ("dense_array",) + EXPERIMENTS))
     parser.add_argument("--name", default="speed_accuracy",
                         help="stem of the output files in benchmarks/out and assets (default speed_accuracy)")
     parser.add_argument("--operators", default="bgk,trt,mrt",
                         help="collision operators of the poiseuille, drag and settling cases (default bgk,trt,mrt)")
+    parser.add_argument("--couplings", default=",".join(COUPLINGS),
+                        help="couplings of the drag, settling, shear and dense_array cases, one resolution curve "
+                             "each (default all: " + ",".join(COUPLINGS) + ")")
+    parser.add_argument("--diameters", type=lambda t: [float(v) for v in t.split(",")],
+                        help="resolutions D of the drag, settling and shear cases (default 6,9,12,18,24; "
+                             "quick 6,12; settling stops at 18)")
+    parser.add_argument("--array-diameters", type=lambda t: [float(v) for v in t.split(",")],
+                        help="resolutions D of the dense_array case (default 8,12,16,24; quick 8,12)")
     parser.add_argument("--sediment-steps", type=int, default=10000, help="sediment run length (quick: / 10)")
     parser.add_argument("--porous-steps", type=int, default=10000, help="porous run length (quick: / 10)")
     parser.add_argument("--replot", metavar="JSON", help="redo the analysis, CSV and plots from a speed_accuracy.json")
@@ -728,6 +918,12 @@ def main() -> int:
     args = parser.parse_args()
     if args.worker:
         return worker(args)
+    bad = [cp for cp in args.couplings.split(",") if cp not in COUPLINGS]
+    if bad:
+        parser.error(f"--couplings: unknown {','.join(bad)}; use some of {','.join(COUPLINGS)}")
+    bad = [case for case in args.cases.split(",") if case not in CASES]
+    if bad:
+        parser.error(f"--cases: unknown {','.join(bad)}; use some of {','.join(CASES)}")
 
     t_start = time.perf_counter()
     load_before = os.getloadavg()
@@ -754,14 +950,14 @@ def main() -> int:
         if {"drag", "sediment"} <= set(args.cases.split(",")):  # the interleaved f64/f32 comparison
             fp_ratio = fp_cost_ratio(args.threads, repeats=1 if args.quick else 3)
     refs = finish_errors(rows)
-    if "shear" in refs and refs["shear"]["order"] is None:
+    if "shear" in refs and refs["shear"]["order"] is None and "spread_of_couplings" not in refs["shear"]:
         ERROR_DEFINITION["shear"] = ("|Omega / Omega_ref - 1|, Omega_ref = the finest f32 run "
                                      "(sweep not monotone: no Richardson order)")
     OUT.mkdir(parents=True, exist_ok=True)
     fields = ["case", "knob", "value", "collision", "fp", "error", "wall_seconds", "physical_time",
               "wall_per_physical_time",
               "steps", "nodes", "measured", "reference", "seconds_per_step_best", "seconds_per_step_median",
-              "loop_seconds", "default"]
+              "loop_seconds", "default", "coupling", "error_min", "error_max"]
     fronts = {}
     import matplotlib
 
@@ -772,8 +968,8 @@ def main() -> int:
     fig, axes = plt.subplots(2, 3, figsize=(16, 9.5))
     for ax in axes.flat[len(shown):-1]:
         ax.axis("off")
-    for ax, case in zip(axes.flat, shown):
-        fronts[case] = panel(ax, case, rows)
+    for ax, case in zip(axes.flat, shown):  # the default coupling's knobs (the others: the couplings chart)
+        fronts[case] = panel(ax, case, [r for r in rows if coupling_of(r) == "inamuro"])
     axes.flat[-1].axis("off")
     axes.flat[-1].text(0.0, 0.95, "\n".join(
         [f"{args.threads} thread(s), load {load_before[0]:.1f} before", "", "defaults (gold star):",
@@ -785,6 +981,7 @@ def main() -> int:
     fig.tight_layout()
     ASSETS.mkdir(exist_ok=True)
     fig.savefig(ASSETS / f"{args.name}_cases.png", dpi=100)
+    plot_couplings(rows, args.name, args.threads, load_before[0], fast_compile_requested())
     if any(r["case"] in EXPERIMENTS for r in rows):
         fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
         for ax, case in zip(axes, EXPERIMENTS):
@@ -810,7 +1007,7 @@ def main() -> int:
             "load_before": load_before, "load_after": os.getloadavg(),
             "total_seconds": time.perf_counter() - t_start, "base": BASE, "time_unit": TIME_UNIT,
             "error_definition": ERROR_DEFINITION, "references": refs, "pareto": front_table,
-            "fp_cost_ratio": fp_ratio,
+            "fp_cost_ratio": fp_ratio, "fast_compile": fast_compile_requested(),
             "failed": [r for r in rows if "failed" in r]}
     (OUT / f"{args.name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2, default=str))
     for case, front in front_table.items():

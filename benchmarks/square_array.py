@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -33,10 +32,6 @@ from records import write_table
 
 ROOT = Path(__file__).resolve().parents[1]
 FORCE = 1e-6
-
-
-def cell_for(c: float, diameter: float) -> int:
-    return int(round(diameter * math.sqrt(math.pi / c) / 2.0))
 
 
 def plot(summary: list, tau: float, positions: int, name: str) -> None:
@@ -103,7 +98,7 @@ def main(argv=None) -> int:
     for coupling in args.couplings.split(","):
         for diameter in (float(v) for v in args.diameters.split(",")):
             for c in (float(v) for v in args.fractions.split(",")):
-                cell = cell_for(c, diameter)
+                cell = validation.square_array_cell(c, diameter)
                 reference = validation.square_array_drag(c)
                 errors, reported = [], []
                 base = {"coupling": coupling, "diameter_nominal": diameter, "cell": cell, "solid_fraction": c,

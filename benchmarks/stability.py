@@ -190,6 +190,29 @@ def merged(name: str, rows: list[dict], keys: tuple, args, defaults: dict | None
     return [r for r in old if tuple(r[k] for k in keys) not in new] + rows
 
 
+COUPLINGS = ("inamuro", "inamuro_exact", "bounce_back", "psm")
+
+
+def coupling_mode(args) -> bool:
+    """Whether the particle maps run other couplings than the default: they then write
+    stability_<map>_couplings.* with one panel per coupling (the default maps stay as they are)."""
+    return list(args.couplings) != ["inamuro"]
+
+
+def map_name(name: str, args) -> str:
+    return f"{name}_couplings" if coupling_mode(args) else name
+
+
+def present_couplings(rows) -> list[str]:
+    return list(dict.fromkeys(r.get("coupling", "inamuro") for r in rows))
+
+
+def coupling_panels(plt, couplings, width: float = 4.6, height: float = 4.6, sharey: bool = True):
+    fig, axes = plt.subplots(1, len(couplings), figsize=(width * len(couplings) + 3.0, height), sharey=sharey,
+                             squeeze=False)
+    return fig, dict(zip(couplings, axes[0]))
+
+
 def operator_panels(plt, operators):
     fig, axes = plt.subplots(1, len(operators), figsize=(4.6 * len(operators) + 3.0, 5.2), sharey=True, squeeze=False)
     return fig, dict(zip(operators, axes[0]))
@@ -422,13 +445,13 @@ def settling_gravity(tau: float, ga: float, d: float = SETTLING_D, ratio: float 
 
 
 def settling_scene(tau: float, ga: float, collision: str = "bgk", d: float = SETTLING_D,
-                   height: int = SETTLING_HEIGHT):
+                   height: int = SETTLING_HEIGHT, coupling: str = "inamuro"):
     from taichi_lbmdem.scene import Face, Scene, Wall
 
     nx, ny = int(10 * d) + 1, int(height * d) + 1
     scene = Scene("settling", nx, ny, tau, walls={f: Wall() for f in Face}, output_every=100, collision=collision)
     scene.add_particles([(nx - 1) / 2], [ny - 1 - 1.5 * d], [d], [SETTLING_RATIO],
-                        gravity=(0.0, -settling_gravity(tau, ga, d)))
+                        gravity=(0.0, -settling_gravity(tau, ga, d)), coupling=coupling)
     return scene
 
 
@@ -439,9 +462,9 @@ def settling_run(point) -> dict:
     from taichi_lbmdem.runner import check_state
     from taichi_lbmdem.simulation import Simulation
 
-    op, tau, ga, max_steps = point
+    op, tau, ga, max_steps, coupling = point
     t0 = time.perf_counter()
-    scene = settling_scene(tau, ga, op)
+    scene = settling_scene(tau, ga, op, coupling=coupling)
     sim = Simulation(scene)
     nu = (tau - 0.5) / 3.0
     y0 = float(sim.particles.state.pos.to_numpy()[0, 1])
@@ -473,29 +496,39 @@ def settling_run(point) -> dict:
 def section_settling(args) -> None:
     taus = args.taus or SETTLING_TAUS
     gas = args.drives or SETTLING_GA
-    points = [(op, tau, ga) for op in args.operators for tau in taus for ga in gas]
+    points = [(op, tau, ga, cp) for cp in args.couplings for op in args.operators for tau in taus for ga in gas]
     if not (args.taus or args.drives):
-        points += [(op, tau, ga) for op in args.operators for tau, ga in SETTLING_EDGE.get(op, [])]
-    results = in_workers(settling_run, [(op, tau, ga, args.settling_steps) for op, tau, ga in points], args)
+        points += [(op, tau, ga, cp) for cp in args.couplings for op in args.operators
+                   for tau, ga in SETTLING_EDGE.get(op, [])]
+    results = in_workers(settling_run, [(op, tau, ga, args.settling_steps, cp) for op, tau, ga, cp in points], args)
     rows = []
-    for (op, tau, ga), res in zip(points, results):
-        rows.append({"collision": op, "tau": tau, "nu": (tau - 0.5) / 3, "galilei": ga, "fp": args.fp, **res})
-        print(f"settling {op} tau={tau} Ga={ga}: {res['cls']} at step {res['steps']}, terminal {res['terminal']}, "
+    for (op, tau, ga, cp), res in zip(points, results):
+        rows.append({"collision": op, "coupling": cp, "tau": tau, "nu": (tau - 0.5) / 3, "galilei": ga, "fp": args.fp,
+                     **res})
+        print(f"settling {cp} {op} tau={tau} Ga={ga}: {res['cls']} at step {res['steps']}, terminal {res['terminal']}, "
               f"Re_p {res['particle_reynolds']:.3g}, travelled {res['travelled_D']:.1f} D {res['message'][:70]}",
               flush=True)
-    rows = merged("settling", rows, ("collision", "tau", "galilei"), args)
+    name = map_name("settling", args)
+    rows = merged(name, rows, ("coupling", "collision", "tau", "galilei"), args, {"coupling": "inamuro"})
     meta = {"D": SETTLING_D, "width_D": 10, "height_D": SETTLING_HEIGHT, "density_ratio": SETTLING_RATIO,
             "max_steps": args.settling_steps, "terminal_change": TERMINAL_CHANGE, "fp": args.fp}
-    write("settling", rows, meta)
-    plot_settling(rows)
+    write(name, rows, meta)
+    plot_settling(rows, name)
 
 
-def plot_settling(rows) -> None:
+def plot_settling(rows, name: str = "settling") -> None:
+    """One panel per collision operator, or, for the couplings map, per (coupling, operator)."""
     plt = plt_module()
-    operators = present_operators(rows)
-    fig, axes = operator_panels(plt, operators)
-    for op, ax in axes.items():
-        mine = [r for r in rows if r["collision"] == op]
+    panels = [(cp, op) for cp in present_couplings(rows) for op in present_operators(rows)
+              if any(r.get("coupling", "inamuro") == cp and r["collision"] == op for r in rows)]
+    by_coupling = name.endswith("_couplings")
+    if by_coupling:
+        fig, axes = coupling_panels(plt, panels)
+    else:
+        fig, axes = operator_panels(plt, [op for _, op in panels])
+        axes = {(cp, op): axes[op] for cp, op in panels}
+    for (cp, op), ax in axes.items():
+        mine = [r for r in rows if r["collision"] == op and r.get("coupling", "inamuro") == cp]
         scatter_classes(ax, [r["tau"] - 0.5 for r in mine], [r["galilei"] for r in mine], [r["cls"] for r in mine])
         for r in mine:
             if r["cls"] == "stable":
@@ -506,12 +539,12 @@ def plot_settling(rows) -> None:
         ax.set_yscale("log")
         ax.set_xlim(3e-3, 0.5)
         ax.set_ylim(5, 150)
-        ax.set_title(op.upper())
+        ax.set_title(f"{cp}, {op.upper()}" if by_coupling else op.upper())
         ax.set_xlabel("tau - 1/2")
     save_panels(fig, axes, "Galilei number Ga = sqrt((rho_s/rho_f - 1) g D^3) / nu",
                 f"D = {SETTLING_D:g} disc settling in a closed channel 10 D wide (rho_s/rho_f = {SETTLING_RATIO:g}); "
                 "each run ends at terminal speed or at a guard; labels: particle Reynolds number U D / nu at the end",
-                "settling")
+                name)
 
 
 # ------------------------------------------------------------------------------ 2. DEM
@@ -647,15 +680,16 @@ def section_dem(args) -> None:
 
 # ------------------------------------------------------------------------------ 3a. density ratio
 DENSITY_RATIOS = [0.1, 0.2, 0.3, 0.5, 0.7, 0.9, 1.0, 2.0, 5.0, 10.0]
+DENSITY_RATIOS_COARSE = [0.1, 0.2, 0.3, 0.5, 2.0, 10.0]  # the couplings map (2.0: the Stokes reference)
 
 
-def density_scene(ratio: float, steps: int, g: float = 1e-5):
+def density_scene(ratio: float, steps: int, g: float = 1e-5, coupling: str = "inamuro"):
     from taichi_lbmdem.scene import Face, Scene, Wall
 
     nx, ny = 41, 81
     scene = Scene("density", nx, ny, 1.0, steps=steps, walls={f: Wall() for f in Face}, output_every=100)
     y0 = 25.0 if ratio < 1 else 55.0
-    scene.add_particles([20.0], [y0], [10.0], [ratio], gravity=(0.0, -g))
+    scene.add_particles([20.0], [y0], [10.0], [ratio], gravity=(0.0, -g), coupling=coupling)
     scene.add_diagnostic("disc_vy", lambda sim: float(sim.particles.state.vel.to_numpy()[0, 1]))
     scene.add_diagnostic("disc_y", lambda sim: float(sim.particles.state.pos.to_numpy()[0, 1]))
     return scene
@@ -667,34 +701,55 @@ def section_density(args) -> None:
     rows = []
     steps = 3000
     saved = simulation.MIN_DENSITY_RATIO
-    for ratio in DENSITY_RATIOS:
-        # the real refusal first; then the same run with the refusal lifted, to see what it prevents
-        refused = ratio < saved
-        if refused:
-            simulation.MIN_DENSITY_RATIO = 0.0
-        try:
-            res = run_classified(density_scene(ratio, steps), steps)
-        finally:
-            simulation.MIN_DENSITY_RATIO = saved
-        last = res.pop("last_row", {})
-        vy = last.get("disc_vy", float("nan")) if res["cls"] == "stable" else float("nan")
-        rows.append({"density_ratio": ratio, "refused_by_default": refused, **res, "terminal_vy": vy,
-                     "speed_per_excess": vy / (ratio - 1.0) if ratio != 1.0 else float("nan")})
-        print(f"density {ratio}: {res['cls']} vy {vy:.3g} {res['message'][:80]}", flush=True)
-    ref = next((r["speed_per_excess"] for r in rows if r["density_ratio"] == 2.0), float("nan"))
-    for r in rows:
-        r["drift_vs_linear"] = r["speed_per_excess"] / ref - 1.0
-    write("density", rows, {"steps": steps, "g": 1e-5, "tau": 1.0, "D": 10, "box": [41, 81],
-                            "min_density_ratio": saved})
-    plot_density(rows, steps, saved)
+    ratios = DENSITY_RATIOS_COARSE if coupling_mode(args) else DENSITY_RATIOS
+    for coupling in args.couplings:
+        mine = []
+        for ratio in ratios:
+            # the real refusal first; then the same run with the refusal lifted, to see what it prevents
+            refused = ratio < saved
+            if refused:
+                simulation.MIN_DENSITY_RATIO = 0.0
+            try:
+                res = run_classified(density_scene(ratio, steps, coupling=coupling), steps)
+            finally:
+                simulation.MIN_DENSITY_RATIO = saved
+            last = res.pop("last_row", {})
+            vy = last.get("disc_vy", float("nan")) if res["cls"] == "stable" else float("nan")
+            mine.append({"coupling": coupling, "density_ratio": ratio, "refused_by_default": refused, **res,
+                         "terminal_vy": vy, "speed_per_excess": vy / (ratio - 1.0) if ratio != 1.0 else float("nan")})
+            print(f"density {coupling} {ratio}: {res['cls']} vy {vy:.3g} {res['message'][:80]}", flush=True)
+        ref = next((r["speed_per_excess"] for r in mine if r["density_ratio"] == 2.0), float("nan"))
+        for r in mine:
+            r["drift_vs_linear"] = r["speed_per_excess"] / ref - 1.0
+        rows += mine
+    name = map_name("density", args)
+    write(name, rows, {"steps": steps, "g": 1e-5, "tau": 1.0, "D": 10, "box": [41, 81], "min_density_ratio": saved})
+    plot_density(rows, steps, saved, name)
 
 
-def plot_density(rows, steps, saved) -> None:
-    ref = next((r["speed_per_excess"] for r in rows if r["density_ratio"] == 2.0), float("nan"))
+def plot_density(rows, steps, saved, name: str = "density") -> None:
+    """One chart, or for the couplings map one panel per coupling (each against its own ratio-2 speed)."""
     plt = plt_module()
-    fig, ax = plt.subplots(figsize=(8, 5))
+    couplings = present_couplings(rows)
+    if name.endswith("_couplings"):
+        fig, axes = coupling_panels(plt, couplings)
+    else:
+        fig, ax = plt.subplots(figsize=(8, 5))
+        axes = {couplings[0]: ax}
+    for coupling, ax in axes.items():
+        draw_density(ax, [r for r in rows if r.get("coupling", "inamuro") == coupling], steps, saved)
+        if len(axes) > 1:
+            ax.set_title(f"{coupling}: D = 10 disc, 41 x 81 box, g = 1e-5, tau = 1", fontsize=9)
+            ax.legend(fontsize=6)
+    fig.tight_layout()
+    fig.savefig(ASSETS / f"stability_{name}.png", dpi=110)
+
+
+def draw_density(ax, rows, steps, saved) -> None:
+    ref = next((r["speed_per_excess"] for r in rows if r["density_ratio"] == 2.0), float("nan"))
     x = [r["density_ratio"] for r in rows if r["density_ratio"] != 1.0]
-    y = [abs(r["speed_per_excess"]) if math.isfinite(r["speed_per_excess"]) else abs(ref) * 0.5
+    fill = abs(ref) * 0.5 if math.isfinite(ref) else 1e-4  # where a run without a speed is drawn
+    y = [abs(r["speed_per_excess"]) if math.isfinite(r["speed_per_excess"]) else fill
          for r in rows if r["density_ratio"] != 1.0]
     classes = [("refused" if r["refused_by_default"] and r["cls"] == "stable" else r["cls"])
                for r in rows if r["density_ratio"] != 1.0]
@@ -711,20 +766,19 @@ def plot_density(rows, steps, saved) -> None:
     ax.set_ylabel(f"|v_y| / |rho_s/rho_f - 1| at step {steps} [lattice units]")
     ax.set_title("D = 10 disc, closed 41 x 81 box, g = 1e-5, tau = 1 (ratio 1: no force, not plotted)", fontsize=10)
     ax.legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(ASSETS / "stability_density.png", dpi=110)
 
 
 # ------------------------------------------------------------------------------ 3b. particle speed
 SPEEDS = [0.01, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.45, 0.5]
+SPEEDS_COARSE = [0.05, 0.15, 0.25, 0.3, 0.4, 0.5]  # the couplings map
 
 
-def speed_scene(speed: float, max_mach: float = MACH_LIMIT, ratio: float = 100.0):
+def speed_scene(speed: float, max_mach: float = MACH_LIMIT, ratio: float = 100.0, coupling: str = "inamuro"):
     from taichi_lbmdem.scene import Face, Scene, Wall
 
     scene = Scene("speed", 80, 41, 0.8, steps=200, walls={Face.BOTTOM: Wall(), Face.TOP: Wall()}, output_every=20,
                   max_mach=max_mach)
-    scene.add_particles([20.0], [20.0], [8.0], [ratio], vx=[speed])
+    scene.add_particles([20.0], [20.0], [8.0], [ratio], vx=[speed], coupling=coupling)
     return scene
 
 
@@ -734,11 +788,12 @@ def section_speed(args) -> None:
 
     rows = []
     saved = simulation.MAX_PARTICLE_SPEED
-    for u in SPEEDS:
+    points = [(cp, u) for cp in args.couplings for u in (SPEEDS_COARSE if coupling_mode(args) else SPEEDS)]
+    for coupling, u in points:
         # unguarded: what happens to the fluid (construction check lifted, Mach guard off)
         simulation.MAX_PARTICLE_SPEED = 10.0
         try:
-            sim = Simulation(speed_scene(u, max_mach=100.0))
+            sim = Simulation(speed_scene(u, max_mach=100.0, coupling=coupling))
         finally:
             simulation.MAX_PARTICLE_SPEED = saved
         worst_ratio, rho_min, blew = 0.0, 1.0, False
@@ -753,15 +808,30 @@ def section_speed(args) -> None:
             rho_min = min(rho_min, sim.min_density())
         outcome = "blow_up" if blew or rho_min <= 0 else ("overshoot" if worst_ratio > 1.3 else "bounded")
         # guarded: the real runner and construction check
-        res = run_classified(speed_scene(u), 200)
+        res = run_classified(speed_scene(u, coupling=coupling), 200)
         res.pop("last_row", None)
-        rows.append({"speed": u, "unguarded_outcome": outcome, "fluid_over_disc_speed": worst_ratio,
-                     "min_density": rho_min, **res})
-        print(f"speed {u}: unguarded {outcome} (u_max/U {worst_ratio:.3g}, rho_min {rho_min:.3g}); guarded {res['cls']} "
+        rows.append({"coupling": coupling, "speed": u, "unguarded_outcome": outcome,
+                     "fluid_over_disc_speed": worst_ratio, "min_density": rho_min, **res})
+        print(f"speed {coupling} {u}: unguarded {outcome} (u_max/U {worst_ratio:.3g}, rho_min {rho_min:.3g}); guarded {res['cls']} "
               f"{res['message'][:90]}", flush=True)
-    write("speed", rows, {"D": 8, "density": 100, "tau": 0.8, "grid": [80, 41], "max_particle_speed": saved})
+    name = map_name("speed", args)
+    write(name, rows, {"D": 8, "density": 100, "tau": 0.8, "grid": [80, 41], "max_particle_speed": saved})
     plt = plt_module()
-    fig, ax = plt.subplots(figsize=(8, 5))
+    couplings = present_couplings(rows)
+    if coupling_mode(args):
+        fig, axes = coupling_panels(plt, couplings)
+    else:
+        fig, ax = plt.subplots(figsize=(8, 5))
+        axes = {couplings[0]: ax}
+    for coupling, ax in axes.items():
+        draw_speed(ax, [r for r in rows if r.get("coupling", "inamuro") == coupling], saved)
+        if len(axes) > 1:
+            ax.set_title(coupling)
+    fig.tight_layout()
+    fig.savefig(ASSETS / f"stability_{name}.png", dpi=110)
+
+
+def draw_speed(ax, rows, saved) -> None:
     x = [r["speed"] for r in rows]
     y = [r["fluid_over_disc_speed"] if r["unguarded_outcome"] != "blow_up" else 5.0 for r in rows]
     ax.plot(x, y, "k-", lw=0.8)
@@ -778,28 +848,41 @@ def section_speed(args) -> None:
     ax.set_yscale("log")
     ax.set_title("a disc pushed through fluid at rest: markers = what the guarded run does")
     ax.legend(fontsize=7, loc="upper left")
-    fig.tight_layout()
-    fig.savefig(ASSETS / "stability_speed.png", dpi=110)
 
 
 # ------------------------------------------------------------------------------ 3c. gap
-def gap_run(partner: str, tau: float = 0.8, radius: float = 5.0, v: float = 0.004) -> list[dict]:
+def gap_run(partner: str, tau: float = 0.8, radius: float = 5.0, v: float = 0.004,
+            coupling: str = "inamuro") -> tuple[list[dict], dict]:
+    """The approach, one row per step, and its outcome: {"cls": stable / guard:<check> (the runner's
+    check_state every 25 steps) / refused, "message", "steps"}."""
+    from taichi_lbmdem.errors import ConfigError, DivergenceError
+    from taichi_lbmdem.runner import check_state
     from taichi_lbmdem.scene import Face, Scene, Wall
     from taichi_lbmdem.simulation import Simulation
 
     nu = (tau - 0.5) / 3
     scene = Scene("gap", 41, 61, tau, walls={f: Wall() for f in Face})
     if partner == "wall":
-        scene.add_particles([20.0], [radius + 6.5], [2 * radius], [1000.0], vy=[-v])
+        scene.add_particles([20.0], [radius + 6.5], [2 * radius], [1000.0], vy=[-v], coupling=coupling)
         r_eff = radius
     else:
         scene.add_particles([20.0, 20.0], [12.0 + 2 * radius + 6.5, 12.0], [2 * radius] * 2, [1000.0, 1.0],
-                            fixed=[False, True], vy=[-v, 0.0])
+                            fixed=[False, True], vy=[-v, 0.0], coupling=coupling)
         r_eff = radius / 2
-    sim = Simulation(scene)
+    try:
+        sim = Simulation(scene)
+    except ConfigError as exc:
+        return [], {"partner": partner, "coupling": coupling, "cls": "refused", "message": str(exc), "steps": 0}
     rows = []
+    outcome = {"partner": partner, "coupling": coupling, "cls": "stable", "message": ""}
     for step in range(2400):
         sim.advance(1)
+        if (step + 1) % 25 == 0:
+            try:
+                check_state(sim, MACH_LIMIT)
+            except DivergenceError as exc:
+                outcome.update(cls="guard:" + guard_kind(str(exc)), message=str(exc))
+                break
         p = sim.particles.state.pos.to_numpy()
         vel = sim.particles.state.vel.to_numpy()
         gap = p[0, 1] - radius if partner == "wall" else p[0, 1] - p[1, 1] - 2 * radius
@@ -807,19 +890,50 @@ def gap_run(partner: str, tau: float = 0.8, radius: float = 5.0, v: float = 0.00
         fc = float(sim.particles.state.f_contact.to_numpy()[0, 1])
         u = -float(vel[0, 1])
         lub = 3 * math.sqrt(2) * math.pi * nu * u * (r_eff / max(gap, 1e-3)) ** 1.5
-        rows.append({"partner": partner, "step": step + 1, "gap": gap, "approach_speed": u, "f_hydro": fh,
+        rows.append({"partner": partner, "coupling": coupling, "step": step + 1, "gap": gap, "approach_speed": u, "f_hydro": fh,
                      "f_contact": fc, "lubrication": lub, "min_density": sim.min_density(),
                      "finite": bool(np.isfinite(sim.velocity()).all())})
         if vel[0, 1] > 0 and gap > 1.0:
             break
-    return rows
+    outcome["steps"] = sim.step_count
+    outcome["min_gap"] = min((r["gap"] for r in rows), default=float("nan"))
+    return rows, outcome
 
 
 def section_gap(args) -> None:
-    rows = gap_run("wall") + gap_run("disc")
-    write("gap", rows, {"tau": 0.8, "radius": 5.0, "speed": 0.004, "density": 1000})
+    rows, outcomes = [], []
+    for coupling in args.couplings:
+        for partner in ("wall", "disc"):
+            mine, outcome = gap_run(partner, coupling=coupling)
+            rows += mine
+            outcomes.append(outcome)
+            print(f"gap {coupling} {partner}: {outcome['cls']} at step {outcome['steps']}, min gap "
+                  f"{outcome.get('min_gap', float('nan')):.3g} {outcome['message'][:80]}", flush=True)
+    name = map_name("gap", args)
+    write(name, rows, {"tau": 0.8, "radius": 5.0, "speed": 0.004, "density": 1000, "outcomes": outcomes})
     plt = plt_module()
-    fig, ax = plt.subplots(figsize=(8, 5))
+    if not coupling_mode(args):
+        fig, ax = plt.subplots(figsize=(8, 5))
+        draw_gap(ax, rows)
+        save_map(fig, ax, "gap h [lattice units]", "hydrodynamic force F_y / approach speed U [lattice units]",
+                 "D = 10 disc driven at U = 0.004 onto a wall / a fixed disc (tau = 0.8)", name, legend_beside=False)
+        return
+    fig, axes = coupling_panels(plt, list(args.couplings))
+    for coupling, ax in axes.items():
+        draw_gap(ax, [r for r in rows if r["coupling"] == coupling])
+        ax.set_xscale("log")
+        ax.set_yscale("log")
+        ax.set_xlabel("gap h [lattice units]")
+        said = "; ".join(f"{o['partner']}: {o['cls']}" for o in outcomes if o["coupling"] == coupling)
+        ax.set_title(f"{coupling} ({said})", fontsize=8)
+        ax.legend(fontsize=6)
+    next(iter(axes.values())).set_ylabel("hydrodynamic force F_y / approach speed U [lattice units]")
+    fig.suptitle("D = 10 disc driven at U = 0.004 onto a wall / a fixed disc (tau = 0.8), per coupling")
+    fig.tight_layout()
+    fig.savefig(ASSETS / f"stability_{name}.png", dpi=110)
+
+
+def draw_gap(ax, rows) -> None:
     for partner, col in (("wall", "tab:blue"), ("disc", "tab:red")):
         mine = [r for r in rows if r["partner"] == partner]
         first = next((i for i, r in enumerate(mine) if r["f_contact"] != 0.0), len(mine))
@@ -829,8 +943,6 @@ def section_gap(args) -> None:
         ax.plot(g, [r["lubrication"] / r["approach_speed"] for r in sel], color=col, ls="--",
                 label=f"lubrication 3 sqrt(2) pi mu (R_eff/h)^1.5, {partner}")
     ax.axvline(1.0, color="k", ls=":", label="gap = 1 dx: the stress circle (R + 1) touches the partner")
-    save_map(fig, ax, "gap h [lattice units]", "hydrodynamic force F_y / approach speed U [lattice units]",
-             "D = 10 disc driven at U = 0.004 onto a wall / a fixed disc (tau = 0.8)", "gap", legend_beside=False)
 
 
 # ------------------------------------------------------------------------------ 3d. resolution
@@ -899,6 +1011,10 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--operators", default=",".join(OPERATORS),
                         help="collision operators of the cavity, porous and settling maps (default all)")
+    parser.add_argument("--couplings", default="inamuro",
+                        help="couplings of the particle maps (settling, density, speed, gap): with any but inamuro "
+                             "alone, one panel per coupling in stability_<map>_couplings.* (coarser ratio and "
+                             "speed axes); e.g. " + ",".join(COUPLINGS))
     parser.add_argument("--taus", type=float_list, default=None,
                         help="a subset: these tau instead of the map's grid (and no edge refinement)")
     parser.add_argument("--drives", type=float_list, default=None,
@@ -915,6 +1031,10 @@ def main() -> None:
     bad = [op for op in args.operators if op not in OPERATORS]
     if bad:
         parser.error(f"unknown operator(s) {bad}; use {','.join(OPERATORS)}")
+    args.couplings = args.couplings.split(",")
+    bad = [cp for cp in args.couplings if cp not in COUPLINGS]
+    if bad:
+        parser.error(f"--couplings: unknown {','.join(bad)}; use some of {','.join(COUPLINGS)}")
     if args.replot:  # the charts whose data is in benchmarks/out
         for name, fn in (("cavity", plot_cavity), ("porous", plot_porous)):
             if (OUT / f"stability_{name}.json").exists():
@@ -925,6 +1045,13 @@ def main() -> None:
         if (OUT / "stability_density.json").exists():
             meta = json.loads((OUT / "stability_density.json").read_text())
             plot_density(meta["rows"], meta["steps"], meta["min_density_ratio"])
+        for name in ("settling_couplings", "density_couplings"):
+            if (OUT / f"stability_{name}.json").exists():
+                meta = json.loads((OUT / f"stability_{name}.json").read_text())
+                if name == "settling_couplings":
+                    plot_settling(meta["rows"], name)
+                else:
+                    plot_density(meta["rows"], meta["steps"], meta["min_density_ratio"], name)
         return
     names = args.only.split(",")
     unknown = [n for n in names if n not in SECTIONS]

@@ -72,6 +72,12 @@ def square_array_drag(solid_fraction: float) -> float:
     return float(np.exp(np.interp(solid_fraction, c, k)))
 
 
+def square_array_cell(solid_fraction: float, diameter: float) -> int:
+    """The side L of the square cell that holds one cylinder of diameter D at solid fraction c,
+    rounded to whole nodes: L = round(D sqrt(pi / c) / 2) (array_diameter then makes c exact)."""
+    return int(round(diameter * math.sqrt(math.pi / solid_fraction) / 2.0))
+
+
 def array_diameter(solid_fraction: float, cell: float) -> float:
     """The diameter of one cylinder per square cell of side L at solid fraction c: pi D^2 / 4 = c L^2."""
     return 2.0 * cell * math.sqrt(solid_fraction / math.pi)
@@ -157,14 +163,16 @@ HELD_DENSITY = 1e10
 
 
 def square_array_drags(coupling: str, c: float, cell: int, shifts, tau: float = 1.0, force: float = 1e-6,
-                       tolerance: float = 1e-6, max_steps: int = 200000, held: bool = True) -> list:
+                       tolerance: float = 1e-6, max_steps: int = 200000, held: bool = True,
+                       on_built=None) -> list:
     """Square-array cells (square_array_scene) at each sub-node grain position in turn, each run
     to steady state (U changing by less than ``tolerance`` relative over 1,000 steps): a list of
     (F/(mu U) from the momentum balance, the coupling's reported force over the balance, steps).
 
     held: one Simulation, the grain a heavy mobile disc (HELD_DENSITY) held at rest and moved
     between the positions (at most 0.2 node per step); a cell too short for a mobile disc (the
-    period check) needs held=False: a fixed grain and one Simulation per position."""
+    period check) needs held=False: a fixed grain and one Simulation per position.
+    on_built: called with each Simulation once built, before its runs (e.g. to time its steps)."""
     from .coupling import SurfaceStressConfig
     from .simulation import Simulation
 
@@ -173,12 +181,16 @@ def square_array_drags(coupling: str, c: float, cell: int, shifts, tau: float = 
         results = []
         for shift in shifts:
             with Simulation(square_array_scene(c, cell, shift, tau, force, stress=stress, coupling=coupling)) as sim:
+                if on_built is not None:
+                    on_built(sim)
                 results.append(_run_to_steady(sim, force, tau, tolerance, max_steps, held=False))
         return results
     scene = square_array_scene(c, cell, shifts[0], tau, force, stress=stress, coupling=coupling,
                                held_density=HELD_DENSITY)
     results = []
     with Simulation(scene) as sim:
+        if on_built is not None:
+            on_built(sim)
         here = np.asarray(shifts[0], dtype=np.float64)
         for shift in shifts:
             target = np.asarray(shift, dtype=np.float64)

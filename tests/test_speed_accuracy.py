@@ -61,3 +61,50 @@ def test_richardson_and_pareto_helpers():
     assert value == pytest.approx(0.99, abs=1e-9) and order == pytest.approx(2.0, abs=1e-6)
     points = [(1.0, 0.1), (2.0, 0.2), (3.0, 0.05), (0.5, 0.5), (4.0, 0.05)]
     assert m.pareto(points) == [3, 0, 2]
+
+
+def test_couplings_shear_reference_and_curves():
+    """Reference: with two couplings, the shear reference is the mean of each coupling's finest run
+    (here Omega/(gamma/2) = 0.98 and 0.99 at D = 12: 0.985, tolerance 1e-12), every row's error is
+    against it, and a coupling's curve holds its resolution runs at the base settings only (not
+    the other knobs, not the other coupling's runs), by D."""
+    m = _module()
+
+    def row(coupling, d, measured, knob="resolution", points=400):
+        return {"case": "shear", "knob": knob, "value": d, "fp": 32, "measured": measured,
+                "wall_seconds": 1.0, "physical_time": 1.0,
+                "config": {"D": d, "points": points, "offset": 1.0, "coupling": coupling}}
+
+    rows = [row("inamuro", 6.0, 0.97, knob="default"), row("inamuro", 12.0, 0.98),
+            row("inamuro", 6.0, 0.90, knob="points", points=25),
+            row("psm", 6.0, 1.01), row("psm", 12.0, 0.99)]
+    refs = m.finish_errors(rows)
+    assert refs["shear"]["omega_over_half_gamma"] == pytest.approx(0.985, abs=1e-12)
+    assert refs["shear"]["spread_of_couplings"] == pytest.approx(0.01, abs=1e-12)
+    assert rows[0]["error"] == pytest.approx(abs(0.97 / 0.985 - 1), abs=1e-12)
+    assert rows[4]["error"] == pytest.approx(abs(0.99 / 0.985 - 1), abs=1e-12)
+    curve = m.coupling_curve("shear", rows, "inamuro")
+    assert [r["config"]["D"] for r in curve] == [6.0, 12.0] and rows[2] not in curve
+    assert [r["measured"] for r in m.coupling_curve("shear", rows, "psm")] == [1.01, 0.99]
+
+
+@pytest.mark.slow
+def test_worker_dense_array_against_sangani_acrivos():
+    """Reference: Sangani & Acrivos (1982), F/(mu U) = 102.9 for the square array at c = 0.3
+    (validation.square_array_drag). Bounce-back at D = 8 (cell 13) is -8.5 % off as a mean over 4
+    positions (README "Couplings", benchmarks/square_array.py); the worker's first two positions
+    must give a mean |error| of 0.085 +- 0.02, each below the table (measured: MEASURED_DENSE),
+    and the timing fields must be consistent."""
+    runs = [{"knob": "resolution", "value": 8, "coupling": "bounce_back", "positions": 2}]
+    proc = subprocess.run([sys.executable, str(SCRIPT), "--worker", "--case", "dense_array", "--fp", "64",
+                           "--threads", "1", "--runs", json.dumps(runs)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=600, env=worker_env(1))
+    assert proc.returncode == 0, f"the worker failed (exit {proc.returncode}):\n{proc.stderr[-2000:]}"
+    (r,) = [json.loads(line[7:]) for line in proc.stdout.splitlines() if line.startswith("RESULT ")]
+    assert r["config"]["coupling"] == "bounce_back" and r["cell"] == 13
+    assert r["reference"] == pytest.approx(102.9, rel=1e-9)
+    assert all(e < 0 for e in r["signed_errors"]) and len(r["signed_errors"]) == 2
+    assert r["error"] == pytest.approx(0.085, abs=0.02)
+    assert r["error_min"] <= r["error"] <= r["error_max"]
+    assert 0 < r["seconds_per_step_best"] <= r["seconds_per_step_median"]
+    assert r["physical_time"] == pytest.approx(r["steps"] * (0.5 / 3) / 64)
