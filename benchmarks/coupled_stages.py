@@ -4,7 +4,7 @@ Times each stage through its own launcher on the scene as built (after a short w
 that the discs are in motion), repeated and best-of. The coupled step itself fuses the first
 four stages into one kernel; its time is reported as ``coupled_step``.
 
-    python benchmarks/coupled_stages.py [--scenes sediment,porous] [--couplings inamuro,bounce_back,psm]
+    python benchmarks/coupled_stages.py [--scenes sediment,porous] [--couplings inamuro,inamuro_exact,bounce_back,psm]
                                         [--threads 2] [--fp 32] [--warmup 500]
 
 For bounce-back and PSM "stress" is the booking of the link forces (no moments are recorded)
@@ -65,6 +65,7 @@ def fused_tasks(step, repeats: int) -> dict:
 def stage_times(scene_name: str, warmup: int, repeats: int, coupling_kind: str = "inamuro") -> dict:
     import taichi as ti
 
+    from taichi_lbmdem.boundary import CouplingKind
     from taichi_lbmdem.loader import build_scene
     from taichi_lbmdem.simulation import Simulation
 
@@ -105,7 +106,7 @@ def stage_times(scene_name: str, warmup: int, repeats: int, coupling_kind: str =
         "mobile": sim.particles.n_mobile,
         "wall_nodes": int(surfaces),
         "dem_substeps": sim.particles.n_substeps,
-        "stress_points": coupling.forces.config.points if coupling_kind == "inamuro" else 0,
+        "stress_points": coupling.forces.config.points if CouplingKind(coupling_kind).wall_layers else 0,
         # which physics the scene switched on: the stages that exist for it
         "physics": {
             "fixed_grains_static": int(sim.particles.props.fixed_np.sum()),
@@ -122,7 +123,8 @@ def stage_times(scene_name: str, warmup: int, repeats: int, coupling_kind: str =
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", default="sediment,porous")
-    parser.add_argument("--couplings", default="inamuro", help="comma-separated: inamuro, bounce_back, psm")
+    parser.add_argument("--couplings", default="inamuro",
+                        help="comma-separated: inamuro, inamuro_exact, bounce_back, psm (each gets its per-stage split)")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--fp", type=int, default=32)
     parser.add_argument("--warmup", type=int, default=500)
