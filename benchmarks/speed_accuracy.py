@@ -42,7 +42,9 @@ f32, automatic sub-steps.
 The coupling is a knob of the coupled cases (``--couplings``, default all four: inamuro,
 inamuro_exact, bounce_back, psm): each coupling gets its own resolution curve (D from
 ``--diameters``, the dense array's from ``--array-diameters``; N = 400 and delta = 1 for the two
-Inamuro couplings, f32 but the dense array), drawn in assets/<name>_couplings.png, one panel per case. The
+Inamuro couplings, f32 but the dense array), drawn in assets/<name>_couplings.png, one panel per
+case (``--name speed_accuracy_couplings``, for a run of the coupled cases alone, writes
+assets/speed_accuracy_couplings.png). The
 drag case's error is the reported force against the momentum balance (a consistency check of the
 force, not the drag at a flow rate: the dense array is that); the shear reference, when several
 couplings ran, is the mean over the couplings of their finest runs (their spread is its
@@ -120,7 +122,7 @@ ERROR_DEFINITION = {
     "drag": "|F / (dp ny) - 1| (momentum balance of the periodic cell)",
     "settling": "|U / U_Faxen - 1| (Faxen 1946 cylinder between plates)",
     "shear": "|Omega / Omega_ref - 1|, Omega_ref = Richardson extrapolation of the f32 resolution sweep",
-    "dense_array": "mean over 4 grain positions of |F/(mu U) / F_SA - 1| (Sangani & Acrivos 1982, c = 0.3)",
+    "dense_array": "mean |F/(mu U) / F_SA - 1| over 4 positions, c = 0.3 (Sangani & Acrivos 1982)",
     "dem": "max over 3 impacts of |e_measured / e - 1|, e = 0.5 the input restitution",
     "sediment": "|bed_porosity - bed_porosity_ref|, ref = f64, N = 400",
     "porous": "|penetration_mean - ref| / D_fine, ref = f64, N = 400",
@@ -837,8 +839,11 @@ def coupling_panel(ax, case: str, rows: list[dict]) -> None:
     if not drawn:
         ax.set_title(f"{case}: no runs")
         return
+    from matplotlib.ticker import NullFormatter
+
     ax.set_xscale("log")
     ax.set_yscale("log")
+    ax.xaxis.set_minor_formatter(NullFormatter())
     ax.set_xlabel(f"wall seconds per {TIME_UNIT[case]}")
     ax.set_ylabel("error: relative" + (" (bars: min - max over the positions)" if case == "dense_array" else ""))
     ax.set_title(f"{case}: {ERROR_DEFINITION[case]}", fontsize=7)
@@ -847,7 +852,8 @@ def coupling_panel(ax, case: str, rows: list[dict]) -> None:
 
 
 def plot_couplings(rows: list[dict], name: str, threads: int, load: float, fast: bool) -> bool:
-    """assets/<name>_couplings.png: one panel per coupled case that ran, one curve per coupling."""
+    """assets/<name>_couplings.png (assets/<name>.png for a name that ends in _couplings: a run of the
+    coupled cases alone): one panel per coupled case that ran, one curve per coupling."""
     import matplotlib.pyplot as plt
 
     shown = [case for case in COUPLED if any(r["case"] == case for r in rows)]
@@ -861,7 +867,7 @@ def plot_couplings(rows: list[dict], name: str, threads: int, load: float, fast:
                  + ("; kernels built without optimisation, TAICHI_LBMDEM_FAST_COMPILE=1)" if fast else ")"),
                  fontsize=9)
     fig.tight_layout()
-    fig.savefig(ASSETS / f"{name}_couplings.png", dpi=100)
+    fig.savefig(ASSETS / (f"{name}.png" if name.endswith("_couplings") else f"{name}_couplings.png"), dpi=100)
     return True
 
 
@@ -929,6 +935,7 @@ def main() -> int:
     load_before = os.getloadavg()
     rows = []
     fp_ratio = None
+    fast = fast_compile_requested()
     if args.replot:  # re-analyse and re-plot a finished run without running anything
         old = json.loads(Path(args.replot).read_text())
         rows = [r for r in old["rows"]]
@@ -936,6 +943,7 @@ def main() -> int:
         t_start -= old["meta"]["total_seconds"]
         args.quick, args.threads = old["meta"]["quick"], old["meta"]["threads"]
         fp_ratio = old["meta"].get("fp_cost_ratio")
+        fast = old["meta"].get("fast_compile", False)
     elif args.fp_ratio:
         ratios = fp_cost_ratio(args.threads)
         OUT.mkdir(parents=True, exist_ok=True)
@@ -981,7 +989,7 @@ def main() -> int:
     fig.tight_layout()
     ASSETS.mkdir(exist_ok=True)
     fig.savefig(ASSETS / f"{args.name}_cases.png", dpi=100)
-    plot_couplings(rows, args.name, args.threads, load_before[0], fast_compile_requested())
+    plot_couplings(rows, args.name, args.threads, load_before[0], fast)
     if any(r["case"] in EXPERIMENTS for r in rows):
         fig, axes = plt.subplots(1, 2, figsize=(12, 4.8))
         for ax, case in zip(axes, EXPERIMENTS):
@@ -1007,7 +1015,7 @@ def main() -> int:
             "load_before": load_before, "load_after": os.getloadavg(),
             "total_seconds": time.perf_counter() - t_start, "base": BASE, "time_unit": TIME_UNIT,
             "error_definition": ERROR_DEFINITION, "references": refs, "pareto": front_table,
-            "fp_cost_ratio": fp_ratio, "fast_compile": fast_compile_requested(),
+            "fp_cost_ratio": fp_ratio, "fast_compile": fast,
             "failed": [r for r in rows if "failed" in r]}
     (OUT / f"{args.name}.json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=2, default=str))
     for case, front in front_table.items():

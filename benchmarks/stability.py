@@ -1060,10 +1060,12 @@ def main() -> None:
     if len(names) > 1:  # one process per section (see in_workers)
         import subprocess
 
-        passed = [a for a in sys.argv[1:] if not a.startswith("--only")]
-        if "--only" in passed:  # "--only X" given as two words
-            i = passed.index("--only")
-            del passed[i:i + 2]
+        passed, argv = [], iter(sys.argv[1:])
+        for a in argv:  # all but --only, given as "--only=X" or as the two words "--only X"
+            if a == "--only":
+                next(argv, None)
+            elif not a.startswith("--only="):
+                passed.append(a)
         for name in names:
             from taichi_lbmdem.runtime import worker_env
 

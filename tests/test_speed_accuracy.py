@@ -92,9 +92,10 @@ def test_couplings_shear_reference_and_curves():
 def test_worker_dense_array_against_sangani_acrivos():
     """Reference: Sangani & Acrivos (1982), F/(mu U) = 102.9 for the square array at c = 0.3
     (validation.square_array_drag). Bounce-back at D = 8 (cell 13) is -8.5 % off as a mean over 4
-    positions (README "Couplings", benchmarks/square_array.py); the worker's first two positions
-    must give a mean |error| of 0.085 +- 0.02, each below the table (measured: MEASURED_DENSE),
-    and the timing fields must be consistent."""
+    positions (README "Couplings", benchmarks/square_array.py; the worker's 4 seeded positions: mean
+    |error| 8.53 %); its first two positions must each lie below the table, with a mean |error| of
+    0.076 +- 0.01 (measured -5.81 % and -9.38 % in the speed-accuracy run, 2026-12-21), and the
+    timing fields must be consistent. Slow: one Simulation build, ~1 min on a loaded 2-core host."""
     runs = [{"knob": "resolution", "value": 8, "coupling": "bounce_back", "positions": 2}]
     proc = subprocess.run([sys.executable, str(SCRIPT), "--worker", "--case", "dense_array", "--fp", "64",
                            "--threads", "1", "--runs", json.dumps(runs)],
@@ -104,7 +105,7 @@ def test_worker_dense_array_against_sangani_acrivos():
     assert r["config"]["coupling"] == "bounce_back" and r["cell"] == 13
     assert r["reference"] == pytest.approx(102.9, rel=1e-9)
     assert all(e < 0 for e in r["signed_errors"]) and len(r["signed_errors"]) == 2
-    assert r["error"] == pytest.approx(0.085, abs=0.02)
+    assert r["error"] == pytest.approx(0.076, abs=0.01)
     assert r["error_min"] <= r["error"] <= r["error_max"]
     assert 0 < r["seconds_per_step_best"] <= r["seconds_per_step_median"]
     assert r["physical_time"] == pytest.approx(r["steps"] * (0.5 / 3) / 64)
