@@ -911,14 +911,19 @@ def section_gap(args) -> None:
                   f"{outcome.get('min_gap', float('nan')):.3g} {outcome['message'][:80]}", flush=True)
     name = map_name("gap", args)
     write(name, rows, {"tau": 0.8, "radius": 5.0, "speed": 0.004, "density": 1000, "outcomes": outcomes})
+    plot_gap(rows, outcomes, name)
+
+
+def plot_gap(rows, outcomes, name: str = "gap") -> None:
+    """One chart, or for the couplings map one panel per coupling, its outcomes in the title."""
     plt = plt_module()
-    if not coupling_mode(args):
+    if not name.endswith("_couplings"):
         fig, ax = plt.subplots(figsize=(8, 5))
         draw_gap(ax, rows)
         save_map(fig, ax, "gap h [lattice units]", "hydrodynamic force F_y / approach speed U [lattice units]",
                  "D = 10 disc driven at U = 0.004 onto a wall / a fixed disc (tau = 0.8)", name, legend_beside=False)
         return
-    fig, axes = coupling_panels(plt, list(args.couplings))
+    fig, axes = coupling_panels(plt, list(dict.fromkeys(o["coupling"] for o in outcomes)))
     for coupling, ax in axes.items():
         draw_gap(ax, [r for r in rows if r["coupling"] == coupling])
         ax.set_xscale("log")
@@ -940,6 +945,10 @@ def draw_gap(ax, rows) -> None:
         sel = [r for r in mine[:first] if r["approach_speed"] > 0 and r["gap"] > 0.01]  # approach, before contact
         g = np.array([r["gap"] for r in sel])
         ax.plot(g, [r["f_hydro"] / r["approach_speed"] for r in sel], color=col, label=f"measured F_y / U, {partner}")
+        neg = [r for r in sel if r["f_hydro"] < 0]
+        if neg:  # a force that pulls the disc on (invisible on the log axis otherwise)
+            ax.plot([r["gap"] for r in neg], [-r["f_hydro"] / r["approach_speed"] for r in neg], color=col, ls="",
+                    marker=".", markersize=2, label=f"-F_y / U where F_y < 0 (pulls the disc on), {partner}")
         ax.plot(g, [r["lubrication"] / r["approach_speed"] for r in sel], color=col, ls="--",
                 label=f"lubrication 3 sqrt(2) pi mu (R_eff/h)^1.5, {partner}")
     ax.axvline(1.0, color="k", ls=":", label="gap = 1 dx: the stress circle (R + 1) touches the partner")
@@ -1025,7 +1034,8 @@ def main() -> None:
     parser.add_argument("--settling-steps", type=int, default=60000,
                         help="most steps of a settling run (it stops earlier at terminal speed or near the bottom)")
     parser.add_argument("--replot", action="store_true",
-                        help="redraw the cavity, porous, settling and density charts from benchmarks/out")
+                        help="redraw the cavity, porous, settling, density and gap charts (and their couplings "
+                             "maps) from benchmarks/out")
     args = parser.parse_args()
     args.operators = args.operators.split(",")
     bad = [op for op in args.operators if op not in OPERATORS]
@@ -1045,6 +1055,11 @@ def main() -> None:
         if (OUT / "stability_density.json").exists():
             meta = json.loads((OUT / "stability_density.json").read_text())
             plot_density(meta["rows"], meta["steps"], meta["min_density_ratio"])
+        for name in ("gap", "gap_couplings"):
+            if (OUT / f"stability_{name}.json").exists():
+                meta = json.loads((OUT / f"stability_{name}.json").read_text())
+                if "outcomes" in meta:  # written with the outcomes (since the couplings map)
+                    plot_gap(meta["rows"], meta["outcomes"], name)
         for name in ("settling_couplings", "density_couplings"):
             if (OUT / f"stability_{name}.json").exists():
                 meta = json.loads((OUT / f"stability_{name}.json").read_text())
