@@ -31,6 +31,13 @@ Sections (``--only`` picks some; default all):
 The tau maps are long (the settling map most): ``--taus`` and ``--drives`` run a subset of a
 map, and ``--merge`` adds it to the points already in benchmarks/out before the chart is redrawn.
 
+    python benchmarks/stability.py --only gap,speed,density --couplings inamuro,inamuro_exact,bounce_back,psm
+
+``--couplings`` runs the particle maps (settling, density, speed, gap) once per coupling and
+writes stability_<map>_couplings.* with one panel per coupling (density and speed on coarser
+axes); the outcomes are classified as above (the gap runs by the runner's check_state every 25
+steps).
+
 Writes benchmarks/out/stability_<section>.csv and .json, and assets/stability_<section>.png.
 """
 
