@@ -30,9 +30,9 @@ Validation cases (the test suite's, each against a stated reference):
   1e-6, run to steady state), at ``positions`` = 4 seeded sub-node grain positions (seed 11).
   Error: the mean over the positions of |F/(mu U) / F_SA - 1| against Sangani & Acrivos (1982)
   (validation.square_array_drag), the smallest and largest drawn as error bars. f64 (the
-  square-array benchmark's precision: Stokes flow, U ~ 1e-5). Timing: a fixed grain at the first
-  position (the held mobile grain that serves the positions is reconstructed every step). Time
-  unit: D^2 / nu.
+  square-array benchmark's precision: Stokes flow, U ~ 1e-5). Timing: the Simulation that serves
+  the positions, before its runs (its held mobile grain is reconstructed every step, so a fixed
+  grain would cost at most that). Time unit: D^2 / nu.
 
 Knobs of the coupled cases: resolution D (disc diameter in lattice units; 6 = the porous fines,
 the sediment uses 7), quadrature points N, stress-circle offset delta, precision. The defaults
