@@ -704,22 +704,27 @@ def density_scene(ratio: float, steps: int, g: float = 1e-5, coupling: str = "in
 
 def section_density(args) -> None:
     from taichi_lbmdem import simulation
+    from taichi_lbmdem.boundary import CouplingKind
 
     rows = []
     steps = 3000
     saved = simulation.MIN_DENSITY_RATIO
+    saved_by_coupling = dict(simulation.MIN_DENSITY_RATIO_BY_COUPLING)
     ratios = DENSITY_RATIOS_COARSE if coupling_mode(args) else DENSITY_RATIOS
     for coupling in args.couplings:
         mine = []
+        floor = max(saved, saved_by_coupling.get(CouplingKind(coupling), 0.0))
         for ratio in ratios:
             # the real refusal first; then the same run with the refusal lifted, to see what it prevents
-            refused = ratio < saved
+            refused = ratio < floor
             if refused:
                 simulation.MIN_DENSITY_RATIO = 0.0
+                simulation.MIN_DENSITY_RATIO_BY_COUPLING.clear()
             try:
                 res = run_classified(density_scene(ratio, steps, coupling=coupling), steps)
             finally:
                 simulation.MIN_DENSITY_RATIO = saved
+                simulation.MIN_DENSITY_RATIO_BY_COUPLING.update(saved_by_coupling)
             last = res.pop("last_row", {})
             vy = last.get("disc_vy", float("nan")) if res["cls"] == "stable" else float("nan")
             mine.append({"coupling": coupling, "density_ratio": ratio, "refused_by_default": refused, **res,

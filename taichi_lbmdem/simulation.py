@@ -394,6 +394,11 @@ MIN_RESOLVED_DIAMETER = 6.0
 #: step, no added-mass correction) is unstable. Measured with a D = 10 disc rising in a closed box
 #: (tau = 1): stable over 3000 steps at 0.3, 0.5 and 1; NaN within 300 steps at 0.1.
 MIN_DENSITY_RATIO = 0.3
+#: Couplings with a higher floor. PSM: a D = 10 disc rising or sinking in the same box (tau = 1,
+#: benchmarks/stability.py, "density" with --couplings psm): negative density or the Mach guard
+#: within 25-150 steps at 0.1-0.8, stable over 3000 steps at 0.9, 1, 2 and 10; the floor keeps
+#: neutral buoyancy (the porous scene's fines) and refuses the measured failures.
+MIN_DENSITY_RATIO_BY_COUPLING = {CouplingKind.PSM: 1.0}
 #: Above this speed [lattice units per step] of any point of a mobile disc (|u| + |Omega| R) the
 #: moving-wall reconstruction breaks down. Measured (benchmarks/stability.py, section "speed": a
 #: D = 8 disc, rho_s = 100, pushed through fluid at rest, tau = 0.8): bounded up to 0.25 (fluid
@@ -408,12 +413,14 @@ def check_disc_resolution(spec, mobile) -> None:
     if len(mobile) == 0:
         return
     ratio = spec.density[mobile] / spec.fluid_density if spec.fluid_density > 0 else np.inf
-    if np.min(ratio) < MIN_DENSITY_RATIO:
+    floor = max(MIN_DENSITY_RATIO, MIN_DENSITY_RATIO_BY_COUPLING.get(spec.coupling, 0.0))
+    if np.min(ratio) < floor:
         k = int(mobile[np.argmin(ratio)])
         raise ConfigError(
-            f"particle {k}: density ratio rho_s/rho_f = {np.min(ratio):.3g} is below {MIN_DENSITY_RATIO}, where the "
-            "explicit fluid-force coupling is unstable; use denser discs (density >= "
-            f"{MIN_DENSITY_RATIO * spec.fluid_density:g})"
+            f"particle {k}: density ratio rho_s/rho_f = {np.min(ratio):.3g} is below {floor:g}, where the "
+            f"explicit fluid-force coupling ({spec.coupling.value}) is unstable; use denser discs (density >= "
+            f"{floor * spec.fluid_density:g})" + ("" if floor == MIN_DENSITY_RATIO else
+                                                   f" or another coupling (>= {MIN_DENSITY_RATIO:g})")
         )
     speed = np.hypot(spec.vx[mobile], spec.vy[mobile]) + np.abs(spec.omega[mobile]) * spec.diameter[mobile] / 2
     if np.max(speed) > MAX_PARTICLE_SPEED:

@@ -223,6 +223,23 @@ def test_density_ratio_just_below_the_limit_is_refused():
     assert "\n" not in message and "density ratio" in message and "density >= 0.3" in message
 
 
+def test_psm_refuses_light_discs_it_cannot_carry():
+    """PSM's floor is rho_s/rho_f = 1 (MIN_DENSITY_RATIO_BY_COUPLING): the same D = 10 disc in the
+    same box with the refusal lifted reached negative density or the Mach guard within 25-150
+    steps at 0.1-0.8 and was stable over 3000 steps at 0.9, 1, 2 and 10 (benchmarks/stability.py,
+    "density", --couplings psm). 0.8 is refused in one line naming the coupling and both fixes."""
+    def light(coupling):
+        scene = Scene("light", 41, 41, 1.0, walls={face: Wall() for face in Face})
+        scene.add_particles([20.0], [20.0], [10.0], [0.8], gravity=(0.0, -1e-5), coupling=coupling)
+        return scene
+
+    with pytest.raises(ConfigError) as info:
+        Simulation(light("psm"))
+    message = str(info.value)
+    assert "\n" not in message and "(psm)" in message and "density >= 1" in message
+    assert "another coupling (>= 0.3)" in message
+
+
 # ------------------------------------------------------------------------- 3b. particle speed
 def test_initial_particle_speed_above_the_limit_is_refused():
     """MAX_PARTICLE_SPEED = 0.25 lattice units per step (measured: a D = 8 disc pushed through
