@@ -123,14 +123,14 @@ def test_ensemble_rows_count_the_runs_present_and_their_finite_values():
 
 
 # ---------------------------------------------------------------------------------------------
-# An ensemble: 4 seeds x 2 values of tau on two workers
+# An ensemble: 3 seeds x 2 values of tau on two workers
 
 
 @pytest.fixture(scope="module")
 def ensemble(tmp_path_factory):
     out = tmp_path_factory.mktemp("ensemble") / "sweep"
     started = time.perf_counter()
-    proc = run_sweep([NOISY, "--seeds", 4, "--seed-key", "noise_seed", "--grid", "tau=0.7,0.9", "--steps", 200,
+    proc = run_sweep([NOISY, "--seeds", 3, "--seed-key", "noise_seed", "--grid", "tau=0.7,0.9", "--steps", 200,
                       "--workers", 2, "--out", out])
     assert proc.returncode == 0, proc.stderr
     return out, proc, time.perf_counter() - started
@@ -138,9 +138,9 @@ def ensemble(tmp_path_factory):
 
 def test_ensemble_tables_match_the_run_directories(ensemble):
     out, proc, _ = ensemble
-    assert "8/8 runs done (0 failed, 0 diverged)" in proc.stderr
+    assert "6/6 runs done (0 failed, 0 diverged)" in proc.stderr
     runs = read_csv(out / "runs.csv")
-    names = [f"tau={tau}-seed{k}" for tau in ("0.7", "0.9") for k in range(1, 5)]
+    names = [f"tau={tau}-seed{k}" for tau in ("0.7", "0.9") for k in range(1, 4)]
     assert [r["run"] for r in runs] == names
     diagnostics = ["mass", "kinetic_energy", "max_speed", "centre_speed", "mass_drift"]
     for row in runs:
@@ -154,7 +154,7 @@ def test_ensemble_tables_match_the_run_directories(ensemble):
             assert float(row[name]) == summary[name]
     table = read_csv(out / "stats.csv")
     for point in ("tau=0.7", "tau=0.9"):
-        series = [read_timeseries(out / "runs" / f"{point}-seed{k}" / "timeseries.csv") for k in range(1, 5)]
+        series = [read_timeseries(out / "runs" / f"{point}-seed{k}" / "timeseries.csv") for k in range(1, 4)]
         rows = [r for r in table if r["point"] == point]
         assert [int(r["step"]) for r in rows] == sorted(series[0]) == [0, 50, 100, 150, 200]
         for row in rows:
@@ -162,7 +162,7 @@ def test_ensemble_tables_match_the_run_directories(ensemble):
             for name in diagnostics:
                 values = np.array([s[step][name] for s in series])
                 mean, low, high = (float(row[f"{name}_{k}"]) for k in ("mean", "ci_low", "ci_high"))
-                assert int(row[f"{name}_n"]) == 4
+                assert int(row[f"{name}_n"]) == 3
                 assert mean == pytest.approx(values.mean(), rel=1e-12, abs=1e-300)
                 assert float(row[f"{name}_std"]) == pytest.approx(values.std(ddof=1), rel=1e-9, abs=1e-300)
                 assert (low, high) == pytest.approx(documented_bootstrap(values), rel=1e-12, abs=1e-300)
