@@ -87,7 +87,8 @@ def square_array_drag(solid_fraction: float) -> float:
 def square_array_cell(solid_fraction: float, diameter: float) -> int:
     """The side L of the square cell that holds one cylinder of diameter D at solid fraction c,
     rounded to whole nodes: L = round(D sqrt(pi / c) / 2) (array_diameter then makes c exact)."""
-    return int(round(diameter * math.sqrt(math.pi / solid_fraction) / 2.0))
+    side = diameter * math.sqrt(math.pi / solid_fraction) / 2.0
+    return int(round(side))
 
 
 def array_diameter(solid_fraction: float, cell: float) -> float:
