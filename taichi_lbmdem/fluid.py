@@ -1145,11 +1145,29 @@ class FluidModel:
     @ti.func
     def return_wall_mass(self, s: ti.template(), b_out: int):
         """Each static wall body's closure mass back out of its wall nodes (in buffer ``b_out``,
-        just written), in equal shares (:meth:`take_mass`)."""
+        just written), in equal shares (:meth:`take_mass`).
+
+        With mobile discs, a static wall node a disc covers this step (a fixed grain's link node
+        under a fine that rests on it, or a pocket between them) is SOLID: it holds its fluid, and
+        the coupling writes that fluid back over this step's result (Coupling.hold_covered), so a
+        share taken from it would be lost. The shares then go to the body's uncovered nodes only,
+        counted here each step (without the count, a disc held 0.05 from a fixed grain lost
+        7e-10 of the fluid mass per step, in fp64)."""
+        if ti.static(self.moving_solids):
+            for n in range(self.n_special):
+                body = self.special_body[n]
+                if body >= 0:
+                    s.body_nodes[body] = 0
+            for n in range(self.n_special):
+                body = self.special_body[n]
+                if body >= 0:
+                    node = self.special_nodes[n]
+                    if s.node_type[node[0], node[1]] != NodeType.SOLID:
+                        ti.atomic_add(s.body_nodes[body], 1)
         for n in range(self.n_special):
             body = self.special_body[n]
-            if body >= 0:
-                node = self.special_nodes[n]
+            node = self.special_nodes[n]
+            if body >= 0 and s.node_type[node[0], node[1]] != NodeType.SOLID:
                 u_wall = tm.vec2(0.0)
                 if self.static_type_of(node[0], node[1]) != NodeType.BOUNDARY:
                     u_wall = self.face_wall_velocity(node[0], node[1])
