@@ -172,6 +172,43 @@ def test_stacked_discs_rest_on_their_contacts_under_bounce_back():
     assert floor == pytest.approx(2 * STACK_WEIGHT / STACK_STIFFNESS, rel=5e-3)
 
 
+#: A fixed grain (R = 6) and a held fine (R = 4, rho_s = 1e6, so that the fluid cannot move it
+#: within the test) 0.049 apart: node (14, 10) lies 0.051 from the grain and 0.10 from the fine,
+#: with one fluid neighbour (the wedge of porous model 2's node (107, 67), README "Couplings").
+WEDGE_GRAIN = (15.586518326825532, 15.839684603608942)
+WEDGE_ANGLE, WEDGE_GAP = 4.564568314368394, 0.049200581080684716
+
+
+def test_node_wedged_between_a_disc_and_a_fixed_grain_keeps_its_fluid_under_bounce_back():
+    """Reference: exact mass conservation, and a wedged node in creeping flow at the pressure of
+    its surroundings. A held disc 0.049 from a fixed grain in a periodic 40 x 32 box driven by a
+    body force 1e-5 (Re ~ 0.1, so the pressure varies by ~1e-3 of rho c_s^2 over the box). The
+    disc covers some of the grain's link nodes; the grain's closure mass used to be taken back in
+    equal shares from all of them, covered ones included, whose share the held fluid overwrote:
+    measured before that fix, in this test, the fluid mass fell by 1.2e-7 in 300 steps (fp64;
+    7e-10 per step, steady). Now exact (0.0 in fp64). The wedged node, one fluid neighbour,
+    measured: density 1.0006 after 300 steps (1.0007 after 1500, steady; the largest deviation
+    in the box, the same before the fix: held still, this wedge does not drain). Tolerances: mass
+    to 1e-13 (fp64) or 1e-6 (f32); the wedged node within 5e-3 of 1 (eight times its measured
+    deviation; porous model 2's wedged node had fallen to 0.96 when it was first seen)."""
+    grain = np.array(WEDGE_GRAIN)
+    fine = grain + (6.0 + 4.0 + WEDGE_GAP) * np.array([math.cos(WEDGE_ANGLE), math.sin(WEDGE_ANGLE)])
+    scene = Scene("wedge", 40, 32, 0.8, body_force=(1e-5, 0.0))
+    scene.add_particles([grain[0], fine[0]], [grain[1], fine[1]], [12.0, 8.0], [1.0, 1e6], fixed=[True, False],
+                        coupling="bounce_back")
+    sim = Simulation(scene)
+    fluid = sim.fluid_mask
+    neighbours = sum(np.roll(np.roll(fluid, -cx, 0), -cy, 1).astype(int) for cx, cy in zip(CX[1:], CY[1:]))
+    assert fluid[14, 10] and neighbours[14, 10] == 1, "the wedged node must have one fluid neighbour"
+    m0 = sim.mass()
+    sim.advance(300)
+    rho = sim.density()
+    print(f"wedged node rho {rho[14, 10]:.6f}; max |rho - 1| over the fluid {np.abs(rho[fluid] - 1).max():.3g}; "
+          f"mass drift {sim.mass() / m0 - 1:.3g}")
+    assert abs(sim.mass() / m0 - 1) < (1e-13 if node_fp() == 64 else 1e-6)
+    assert abs(rho[14, 10] - 1.0) < 5e-3
+
+
 # ------------------------------------------------------------------------------ invariants
 @pytest.mark.parametrize("coupling", [pytest.param("bounce_back", marks=pytest.mark.slow), "psm"])
 def test_fluid_and_discs_conserve_momentum_and_mass_together(coupling):
