@@ -251,34 +251,50 @@ class Coupling:
 
     @ti.func
     def cover_pockets(self, s: ti.template()):
-        """Bounce-back: a fluid node whose eight neighbours are all solid (a pocket between discs
-        that touch, or between a disc and a grain, narrower than the lattice resolves) exchanges no
-        population with the fluid: every population it has comes back from a wall. It is covered
-        by a disc it touches (the first to claim it; in parallel, the largest index) and holds its
-        fluid like the discs' own nodes, until a neighbour opens and the node restarts at the
-        rigid velocity (:meth:`transitions`). Left open, its
-        fluid would answer only the walls' moving-wall terms, whose mass the disc takes back from
-        all its boundary nodes: a pocket between converging discs loses its fluid (measured: its
-        density fell to 0.33-0.45 within 400 steps), and its low pressure holds them together.
-        A pocket's nodes are not neighbours, so the test reads no node another thread covers."""
-        side = ti.static(2 * self.half_list + 1)
-        ti.loop_config(serialize=self.serial)
-        for m, a, b in ti.ndrange(self.mobile.count[None], side, side):
-            p = self.mobile.ids[m]
-            x, y, valid = self.box_node(p, a, b, self.half_list)
-            if valid and self.fluid.static_type_field[x, y] == NodeType.FLUID and s.node_type[x, y] != NodeType.SOLID:
-                closed = True
-                touches = False
-                for i in ti.static(range(1, Q)):
-                    nx_, ny_, inside, _ = self.domain.wrap_node(x + CX[i], y + CY[i])
-                    if inside:
-                        if s.node_type[nx_, ny_] != NodeType.SOLID:
-                            closed = False
-                        elif s.owner[nx_, ny_] == p:
-                            touches = True
-                if closed and touches:
-                    ti.atomic_max(s.owner[x, y], p)
-                    s.node_type[x, y] = ti.cast(NodeType.SOLID, ti.u8)
+        """Bounce-back: a sealed cavity of one or two fluid nodes between discs that touch (or a
+        disc and a grain), narrower than the lattice resolves, exchanges no population with the
+        fluid: every population it has comes back from a wall or from its partner. Its nodes are
+        covered by a disc they touch (the first to claim them; in parallel, the largest index)
+        and hold their fluid like the discs' own nodes, until a neighbour opens and the node
+        restarts at the rigid velocity (:meth:`transitions`). Left open, such a cavity keeps only
+        1/N of the mass its links' closure (the moving-wall terms and the interpolation) takes
+        out, the rest going back spread over the disc's N boundary nodes: a one-node pocket
+        between converging discs lost more than half its density within 400 steps (to
+        0.33-0.45), and a two-node cavity between three overlapping fines of porous model 2
+        drained from 0.47 to below zero in 900 steps (the run's divergence at step 11,950; each
+        of its nodes had one fluid neighbour, the other). Two passes: one-node pockets and nodes
+        whose only fluid neighbour has no other, then the one-node rule again (a partner left
+        alone by the first pass, which touches the disc through the covered node)."""
+        for sweep in ti.static(range(2)):
+            side = ti.static(2 * self.half_list + 1)
+            ti.loop_config(serialize=self.serial)
+            for m, a, b in ti.ndrange(self.mobile.count[None], side, side):
+                p = self.mobile.ids[m]
+                x, y, valid = self.box_node(p, a, b, self.half_list)
+                if valid and self.fluid.static_type_field[x, y] == NodeType.FLUID and s.node_type[x, y] != NodeType.SOLID:
+                    open_sides = 0
+                    partner_x, partner_y = 0, 0
+                    touches = False
+                    for i in ti.static(range(1, Q)):
+                        nx_, ny_, inside, _ = self.domain.wrap_node(x + CX[i], y + CY[i])
+                        if inside:
+                            if s.node_type[nx_, ny_] != NodeType.SOLID:
+                                open_sides += 1
+                                partner_x, partner_y = nx_, ny_
+                            elif s.owner[nx_, ny_] == p:
+                                touches = True
+                    sealed = open_sides == 0
+                    if ti.static(sweep == 0):
+                        if open_sides == 1:  # a two-node cavity: the partner's only fluid neighbour is this node
+                            partner_open = 0
+                            for i in ti.static(range(1, Q)):
+                                nx_, ny_, inside, _ = self.domain.wrap_node(partner_x + CX[i], partner_y + CY[i])
+                                if inside and s.node_type[nx_, ny_] != NodeType.SOLID:
+                                    partner_open += 1
+                            sealed = partner_open == 1
+                    if sealed and touches:
+                        ti.atomic_max(s.owner[x, y], p)
+                        s.node_type[x, y] = ti.cast(NodeType.SOLID, ti.u8)
 
     @ti.func
     def list_surface_node(self, s: ti.template(), x: int, y: int, p: int, fraction: float):
