@@ -209,6 +209,32 @@ def test_node_wedged_between_a_disc_and_a_fixed_grain_keeps_its_fluid_under_boun
     assert abs(rho[14, 10] - 1.0) < 5e-3
 
 
+def test_sealed_two_node_cavity_keeps_its_fluid_under_bounce_back():
+    """Reference: mass conservation of a sealed cavity. Two overlapping fixed grains (R = 6) and a
+    held disc (R = 4, rho_s = 1e6) spinning in place at omega = 0.002 (surface speed 0.008) 0.04
+    and 0.09 from them, in fluid at rest in a periodic 40^2 box, seal nodes (17, 25) and (18, 25):
+    each one's only fluid neighbour is the other, so no population reaches them from the fluid.
+    Their density must stay what it was. Left open (before the two-node rule of
+    Coupling.cover_pockets), the moving-wall terms of their links into the spinning disc took
+    mass out that was returned spread over the disc's boundary: measured, in this test, a steady
+    drain of 5.5e-5 per step, to 0.976 and 0.980 at 400 steps (porous model 2 diverged on such a
+    cavity between three fines). Now both are covered and hold their fluid: 1 to round-off.
+    Tolerances: 1e-9 (fp64) or 1e-5 (f32), and the fluid mass exact as elsewhere."""
+    scene = Scene("cavity", 40, 40, 0.8)
+    scene.add_particles([12.15150676576367, 22.97451884108277, 17.351406875613065],
+                        [20.471131055369, 20.689460511610275, 29.06237074823944], [12.0, 12.0, 8.0], [1.0, 1.0, 1e6],
+                        fixed=[True, True, False], omega=[0.0, 0.0, 0.002], coupling="bounce_back")
+    sim = Simulation(scene)
+    m0 = sim.mass()
+    sim.advance(400)
+    rho = sim.density()
+    print(f"cavity rho {rho[17, 25]:.9f} {rho[18, 25]:.9f}; covered {not sim.fluid_mask[17, 25]}, "
+          f"{not sim.fluid_mask[18, 25]}; mass drift {sim.mass() / m0 - 1:.3g}")
+    tol = 1e-9 if node_fp() == 64 else 1e-5
+    assert abs(rho[17, 25] - 1.0) < tol and abs(rho[18, 25] - 1.0) < tol
+    assert abs(sim.mass() / m0 - 1) < (1e-13 if node_fp() == 64 else 1e-6)
+
+
 # ------------------------------------------------------------------------------ invariants
 @pytest.mark.parametrize("coupling", [pytest.param("bounce_back", marks=pytest.mark.slow), "psm"])
 def test_fluid_and_discs_conserve_momentum_and_mass_together(coupling):
