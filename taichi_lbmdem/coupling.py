@@ -65,6 +65,10 @@ from .solid_links import cell_overlap
 # R alone the no-slip surface sits about half a node inside the disc (README, "Discs").
 WALL_LAYER_OFFSET = 0.5
 
+#: Bounce-back: the largest sealed cavity (fluid nodes cut off from the rest of the fluid by
+#: touching discs and grains) that is covered and holds its fluid (Coupling.cover_pockets).
+POCKET_NODES = 4
+
 
 #: How far beyond R a disc covers nodes, per coupling: Inamuro's wall layer straddles the surface;
 #: bounce-back's solid nodes lie inside the exact circle; PSM covers none (its cells carry fractions).
@@ -265,36 +269,52 @@ class Coupling:
         of its nodes had one fluid neighbour, the other). Two passes: one-node pockets and nodes
         whose only fluid neighbour has no other, then the one-node rule again (a partner left
         alone by the first pass, which touches the disc through the covered node)."""
-        for sweep in ti.static(range(2)):
+        for _sweep in ti.static(range(2)):
             side = ti.static(2 * self.half_list + 1)
             ti.loop_config(serialize=self.serial)
             for m, a, b in ti.ndrange(self.mobile.count[None], side, side):
                 p = self.mobile.ids[m]
                 x, y, valid = self.box_node(p, a, b, self.half_list)
                 if valid and self.fluid.static_type_field[x, y] == NodeType.FLUID and s.node_type[x, y] != NodeType.SOLID:
-                    open_sides = 0
-                    partner_x, partner_y = 0, 0
                     touches = False
                     for i in ti.static(range(1, Q)):
                         nx_, ny_, inside, _ = self.domain.wrap_node(x + CX[i], y + CY[i])
-                        if inside:
-                            if s.node_type[nx_, ny_] != NodeType.SOLID:
-                                open_sides += 1
-                                partner_x, partner_y = nx_, ny_
-                            elif s.owner[nx_, ny_] == p:
-                                touches = True
-                    sealed = open_sides == 0
-                    if ti.static(sweep == 0):
-                        if open_sides == 1:  # a two-node cavity: the partner's only fluid neighbour is this node
-                            partner_open = 0
-                            for i in ti.static(range(1, Q)):
-                                nx_, ny_, inside, _ = self.domain.wrap_node(partner_x + CX[i], partner_y + CY[i])
-                                if inside and s.node_type[nx_, ny_] != NodeType.SOLID:
-                                    partner_open += 1
-                            sealed = partner_open == 1
+                        if inside and s.node_type[nx_, ny_] == NodeType.SOLID and s.owner[nx_, ny_] == p:
+                            touches = True
+                    sealed = False
+                    if touches:
+                        sealed = self.sealed_region(s, x, y, POCKET_NODES)
                     if sealed and touches:
                         ti.atomic_max(s.owner[x, y], p)
                         s.node_type[x, y] = ti.cast(NodeType.SOLID, ti.u8)
+
+    @ti.func
+    def sealed_region(self, s: ti.template(), x: int, y: int, limit: ti.template()) -> bool:
+        """Whether the fluid region holding node (x, y) (the non-solid nodes linked to it along the
+        lattice's eight directions) has at most ``limit`` nodes: a flood fill that stops as soon as
+        it finds one more."""
+        xs = ti.Vector([x] * limit)
+        ys = ti.Vector([y] * limit)
+        count = 1
+        overflow = False
+        k = 0
+        while k < count and not overflow:
+            for i in ti.static(range(1, Q)):
+                nx_, ny_, inside, _ = self.domain.wrap_node(xs[k] + CX[i], ys[k] + CY[i])
+                if inside and s.node_type[nx_, ny_] != NodeType.SOLID:
+                    known = False
+                    for j in range(count):
+                        if xs[j] == nx_ and ys[j] == ny_:
+                            known = True
+                    if not known:
+                        if count < limit:
+                            xs[count] = nx_
+                            ys[count] = ny_
+                            count += 1
+                        else:
+                            overflow = True
+            k += 1
+        return not overflow
 
     @ti.func
     def list_surface_node(self, s: ti.template(), x: int, y: int, p: int, fraction: float):
