@@ -255,9 +255,9 @@ class Coupling:
 
     @ti.func
     def cover_pockets(self, s: ti.template()):
-        """Bounce-back: a sealed cavity of one or two fluid nodes between discs that touch (or a
-        disc and a grain), narrower than the lattice resolves, exchanges no population with the
-        fluid: every population it has comes back from a wall or from its partner. Its nodes are
+        """Bounce-back: a sealed cavity of up to POCKET_NODES fluid nodes between discs that touch
+        (or a disc and a grain), narrower than the lattice resolves, exchanges no population with
+        the fluid: every population it has comes back from a wall or from its own nodes. Its nodes are
         covered by a disc they touch (the first to claim them; in parallel, the largest index)
         and hold their fluid like the discs' own nodes, until a neighbour opens and the node
         restarts at the rigid velocity (:meth:`transitions`). Left open, such a cavity keeps only
@@ -266,9 +266,10 @@ class Coupling:
         between converging discs lost more than half its density within 400 steps (to
         0.33-0.45), and a two-node cavity between three overlapping fines of porous model 2
         drained from 0.47 to below zero in 900 steps (the run's divergence at step 11,950; each
-        of its nodes had one fluid neighbour, the other). Two passes: one-node pockets and nodes
-        whose only fluid neighbour has no other, then the one-node rule again (a partner left
-        alone by the first pass, which touches the disc through the covered node)."""
+        of its nodes had one fluid neighbour, the other), then a three-node one at step 16,650.
+        A node next to the disc is covered when the flood fill of its fluid region
+        (:meth:`sealed_region`) stops before POCKET_NODES + 1 nodes. Two passes: the second covers
+        the rest of a cavity whose nodes touch the disc only through the ones the first covered."""
         for _sweep in ti.static(range(2)):
             side = ti.static(2 * self.half_list + 1)
             ti.loop_config(serialize=self.serial)
