@@ -65,6 +65,10 @@ from .solid_links import cell_overlap
 # R alone the no-slip surface sits about half a node inside the disc (README, "Discs").
 WALL_LAYER_OFFSET = 0.5
 
+#: Bounce-back: the largest sealed cavity (fluid nodes cut off from the rest of the fluid by
+#: touching discs and grains) that is covered and holds its fluid (Coupling.cover_pockets).
+POCKET_NODES = 4
+
 
 #: How far beyond R a disc covers nodes, per coupling: Inamuro's wall layer straddles the surface;
 #: bounce-back's solid nodes lie inside the exact circle; PSM covers none (its cells carry fractions).
@@ -251,34 +255,67 @@ class Coupling:
 
     @ti.func
     def cover_pockets(self, s: ti.template()):
-        """Bounce-back: a fluid node whose eight neighbours are all solid (a pocket between discs
-        that touch, or between a disc and a grain, narrower than the lattice resolves) exchanges no
-        population with the fluid: every population it has comes back from a wall. It is covered
-        by a disc it touches (the first to claim it; in parallel, the largest index) and holds its
-        fluid like the discs' own nodes, until a neighbour opens and the node restarts at the
-        rigid velocity (:meth:`transitions`). Left open, its
-        fluid would answer only the walls' moving-wall terms, whose mass the disc takes back from
-        all its boundary nodes: a pocket between converging discs loses its fluid (measured: its
-        density fell to 0.33-0.45 within 400 steps), and its low pressure holds them together.
-        A pocket's nodes are not neighbours, so the test reads no node another thread covers."""
-        side = ti.static(2 * self.half_list + 1)
-        ti.loop_config(serialize=self.serial)
-        for m, a, b in ti.ndrange(self.mobile.count[None], side, side):
-            p = self.mobile.ids[m]
-            x, y, valid = self.box_node(p, a, b, self.half_list)
-            if valid and self.fluid.static_type_field[x, y] == NodeType.FLUID and s.node_type[x, y] != NodeType.SOLID:
-                closed = True
-                touches = False
-                for i in ti.static(range(1, Q)):
-                    nx_, ny_, inside, _ = self.domain.wrap_node(x + CX[i], y + CY[i])
-                    if inside:
-                        if s.node_type[nx_, ny_] != NodeType.SOLID:
-                            closed = False
-                        elif s.owner[nx_, ny_] == p:
+        """Bounce-back: a sealed cavity of up to POCKET_NODES fluid nodes between discs that touch
+        (or a disc and a grain), narrower than the lattice resolves, exchanges no population with
+        the fluid: every population it has comes back from a wall or from its own nodes. Its nodes are
+        covered by a disc they touch (the first to claim them; in parallel, the largest index)
+        and hold their fluid like the discs' own nodes, until a neighbour opens and the node
+        restarts at the rigid velocity (:meth:`transitions`). Left open, such a cavity keeps only
+        1/N of the mass its links' closure (the moving-wall terms and the interpolation) takes
+        out, the rest going back spread over the disc's N boundary nodes: a one-node pocket
+        between converging discs lost more than half its density within 400 steps (to
+        0.33-0.45), and a two-node cavity between three overlapping fines of porous model 2
+        drained from 0.47 to below zero in 900 steps (the run's divergence at step 11,950; each
+        of its nodes had one fluid neighbour, the other), then a three-node one at step 16,650.
+        A node next to the disc is covered when the flood fill of its fluid region
+        (:meth:`sealed_region`) stops before POCKET_NODES + 1 nodes. Two passes: the second covers
+        the rest of a cavity whose nodes touch the disc only through the ones the first covered."""
+        for _sweep in ti.static(range(2)):
+            side = ti.static(2 * self.half_list + 1)
+            ti.loop_config(serialize=self.serial)
+            for m, a, b in ti.ndrange(self.mobile.count[None], side, side):
+                p = self.mobile.ids[m]
+                x, y, valid = self.box_node(p, a, b, self.half_list)
+                if valid and self.fluid.static_type_field[x, y] == NodeType.FLUID and s.node_type[x, y] != NodeType.SOLID:
+                    touches = False
+                    for i in ti.static(range(1, Q)):
+                        nx_, ny_, inside, _ = self.domain.wrap_node(x + CX[i], y + CY[i])
+                        if inside and s.node_type[nx_, ny_] == NodeType.SOLID and s.owner[nx_, ny_] == p:
                             touches = True
-                if closed and touches:
-                    ti.atomic_max(s.owner[x, y], p)
-                    s.node_type[x, y] = ti.cast(NodeType.SOLID, ti.u8)
+                    sealed = False
+                    if touches:
+                        sealed = self.sealed_region(s, x, y, POCKET_NODES)
+                    if sealed and touches:
+                        ti.atomic_max(s.owner[x, y], p)
+                        s.node_type[x, y] = ti.cast(NodeType.SOLID, ti.u8)
+
+    @ti.func
+    def sealed_region(self, s: ti.template(), x: int, y: int, limit: ti.template()) -> bool:
+        """Whether the fluid region holding node (x, y) (the non-solid nodes linked to it along the
+        lattice's eight directions) has at most ``limit`` nodes: a flood fill that stops as soon as
+        it finds one more."""
+        xs = ti.Vector([x] * limit)
+        ys = ti.Vector([y] * limit)
+        count = 1
+        overflow = False
+        k = 0
+        while k < count and not overflow:
+            for i in ti.static(range(1, Q)):
+                nx_, ny_, inside, _ = self.domain.wrap_node(xs[k] + CX[i], ys[k] + CY[i])
+                if inside and s.node_type[nx_, ny_] != NodeType.SOLID:
+                    known = False
+                    for j in range(count):
+                        if xs[j] == nx_ and ys[j] == ny_:
+                            known = True
+                    if not known:
+                        if count < limit:
+                            xs[count] = nx_
+                            ys[count] = ny_
+                            count += 1
+                        else:
+                            overflow = True
+            k += 1
+        return not overflow
 
     @ti.func
     def list_surface_node(self, s: ti.template(), x: int, y: int, p: int, fraction: float):
