@@ -196,6 +196,7 @@ class _Loop:
             self.timed_steps += chunk
             self.after_steps()
             self.progress.update(sim.step_count, self.loop_seconds)
+            signals.raise_pending()
 
     def periods(self) -> list[int]:
         periods = [self.scene.output_every, self.save_every, GUARD_EVERY]

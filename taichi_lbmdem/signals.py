@@ -44,12 +44,28 @@ def _note(signum, frame):
     log.warning("%s received while the run directory is being finished; finishing first", signal.Signals(signum).name)
 
 
+#: The stop signal raised and not yet seen by the run loop (:func:`raise_pending`), or None.
+_pending: dict[str, int | None] = {"signum": None}
+
+
 def _raise_interrupted(signum, frame):
     """Stop the run; from now on further stop signals are only noted, so that a second Ctrl-C
-    a few milliseconds later cannot cut the cleanup of the first short."""
+    a few milliseconds later cannot cut the cleanup of the first short. The signal is also kept
+    for :func:`raise_pending`: a handler's exception that lands in a weakref callback or a
+    ``__del__`` is printed and dropped by Python, and the run would go on with every later stop
+    signal only noted."""
     for s in STOPPING:
         signal.signal(s, _note)
+    _pending["signum"] = signum
     raise Interrupted(signum)
+
+
+def raise_pending() -> None:
+    """Raise :class:`Interrupted` again for a stop signal whose exception was dropped (the run
+    loop calls it between chunks of steps); a no-op otherwise."""
+    signum, _pending["signum"] = _pending["signum"], None
+    if signum is not None:
+        raise Interrupted(signum)
 
 
 @contextlib.contextmanager
@@ -74,6 +90,7 @@ def as_interrupts(restore: bool = True):
     KeyboardInterrupt), once; the next ones are noted and ignored. restore=False: a process
     about to exit ignores them after the block, so that a late second Ctrl-C cannot kill it
     while Taichi shuts down, before it exits with its own status."""
+    _pending["signum"] = None  # a run of its own: nothing left over from an earlier one
     return _handlers(_raise_interrupted, STOPPING, restore)
 
 

@@ -10,12 +10,13 @@ import signal
 import subprocess
 import sys
 import time
+import weakref
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from taichi_lbmdem import store
+from taichi_lbmdem import signals, store
 from taichi_lbmdem.cli import main
 from taichi_lbmdem.figures import load_frames
 from taichi_lbmdem.runtime import worker_env
@@ -106,6 +107,29 @@ def test_two_ctrl_c_20_ms_apart(tmp_path):
     rows = (out / "timeseries.csv").read_text().splitlines()[1:]
     steps = [int(r.split(",")[0]) for r in rows]
     assert steps == sorted(set(steps))  # no row twice
+
+
+def test_a_stop_signal_dropped_by_python_still_stops_the_run():
+    """Seen once in the two-Ctrl-C test under load: the first Ctrl-C's Interrupted landed in a
+    weakref callback, where Python prints "Exception ignored" and drops it; the run went on with
+    every later stop signal only noted, and the process did not end. The run loop now raises a
+    dropped stop signal again between chunks (signals.raise_pending)."""
+    class Thing:
+        pass
+
+    def callback(_):
+        signal.raise_signal(signal.SIGINT)
+        for _ in range(10000):  # the handler runs here, inside the callback, whose exception is dropped
+            pass
+
+    with signals.as_interrupts():
+        thing = Thing()
+        ref = weakref.ref(thing, callback)
+        del thing
+        assert ref() is None
+        with pytest.raises(signals.Interrupted):
+            signals.raise_pending()
+        signals.raise_pending()  # once only
 
 
 def ffmpeg_child(pid: int) -> int | None:
