@@ -35,9 +35,10 @@ def init(arch: str = "cpu", fp: int = 32, threads: int | None = None, debug: boo
     no-op; with different settings it is an error, since Taichi fields cannot change precision.
     profile: Taichi's kernel profiler, per offloaded task (benchmarks/coupled_stages.py).
     fast_compile: skip Taichi's and LLVM's optimisation passes (default: TAICHI_LBMDEM_FAST_COMPILE,
-    else off). Kernels then compile several times faster and step somewhat slower, with the same
-    results bit for bit: the arithmetic is strict IEEE (no fast-math), so the optimiser may not
-    reorder it. For short runs, sweeps of short runs, and the test suite.
+    else off): LLVM at opt_level 0, and none of Taichi's own IR optimisations (its advanced and
+    control-flow-graph passes). Kernels then compile several times faster and step somewhat
+    slower, with the same results bit for bit: the arithmetic is strict IEEE (no fast-math), so
+    no optimiser may reorder it. For short runs, sweeps of short runs, and the test suite.
     """
     import taichi as ti
 
@@ -77,6 +78,8 @@ def init(arch: str = "cpu", fp: int = 32, threads: int | None = None, debug: boo
         fast_math=False,
         opt_level=0 if fast_compile else 1,
     )
+    if fast_compile:
+        kwargs.update(advanced_optimization=False, cfg_optimization=False)
     if threads:
         kwargs["cpu_max_num_threads"] = threads
     try:
@@ -84,6 +87,7 @@ def init(arch: str = "cpu", fp: int = 32, threads: int | None = None, debug: boo
     except Exception as exc:  # noqa: BLE001 (Taichi raises plain RuntimeError when a backend is missing)
         raise ConfigError(f"--arch {arch}: Taichi could not start this backend ({exc}); use --arch cpu") from None
     _memoise_source_positions()
+    _memoise_kernel_sources()
     _state["settings"] = wanted
     _state["arch_name"] = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
     _bind_vector_types(ti.f32 if fp == 32 else ti.f64)
@@ -126,6 +130,44 @@ def _memoise_source_positions() -> None:
     get_pos_info.memoised = True
     get_pos_info.original = original
     context.get_pos_info = get_pos_info
+
+
+def _memoise_kernel_sources() -> None:
+    """Make Taichi's front end read each kernel's and ``ti.func``'s source lines once per process.
+
+    Taichi 1.7 reads a function's source through ``inspect.getsourcelines`` (which tokenizes
+    the file's lines up to the function's end) every time it transforms it: for every kernel
+    instance and every inlined call of a ``ti.func``, thousands of times per Simulation. A
+    function's source lines are fixed by its code object, so they are kept per code object: the
+    same lines, the same IR, the same offline-cache keys."""
+    try:
+        from taichi.lang import kernel_impl
+
+        read_lines, read_file = kernel_impl.getsourcelines, kernel_impl.getsourcefile
+    except (ImportError, AttributeError):  # another Taichi: read as it does
+        log.debug("Taichi's kernel sources are not memoised: no kernel_impl.getsourcelines")
+        return
+    if getattr(read_lines, "memoised", False):
+        return
+
+    def memoised(read):
+        texts: dict = {}
+
+        def lookup(func):
+            code = getattr(func, "__code__", None)
+            if code is None:
+                return read(func)
+            if code not in texts:
+                texts[code] = read(func)
+            found = texts[code]
+            return (list(found[0]), found[1]) if isinstance(found, tuple) else found
+
+        lookup.memoised = True
+        lookup.original = read
+        return lookup
+
+    kernel_impl.getsourcelines = memoised(read_lines)
+    kernel_impl.getsourcefile = memoised(read_file)
 
 
 def _plain(value):

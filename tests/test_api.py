@@ -115,6 +115,39 @@ def test_run_of_a_scene_refuses_overrides(tmp_path):
     assert not (tmp_path / "r").exists()
 
 
+def test_memoised_kernel_sources_are_inspects_own_lines():
+    """runtime._memoise_kernel_sources reads a function's source lines once: the memo returns
+    what Taichi's own reader returns (for a ti.func of this test and a method of the package),
+    a caller changing the returned list does not change the memo, and two instances of a kernel
+    compiled through it compute what they should."""
+    import taichi as ti
+    from taichi.lang import kernel_impl
+
+    from taichi_lbmdem import fluid
+
+    lines, where = kernel_impl.getsourcelines, kernel_impl.getsourcefile
+    assert getattr(lines, "memoised", False) and getattr(where, "memoised", False)
+
+    def halve(v):
+        return 0.5 * v
+
+    for func in (halve, fluid.FluidModel.make_state):
+        for _ in range(2):
+            assert lines(func) == lines.original(func) and where(func) == where.original(func)
+        lines(func)[0].append("# changed by a caller")
+        assert lines(func) == lines.original(func)
+
+    @ti.kernel
+    def fill(f: ti.template()):
+        for i in f:
+            f[i] = ti.func(halve)(float(i))
+
+    first, second = ti.field(float, shape=3), ti.field(float, shape=4)
+    fill(first)
+    fill(second)
+    assert first.to_numpy().tolist() == [0.0, 0.5, 1.0] and second.to_numpy().tolist() == [0.0, 0.5, 1.0, 1.5]
+
+
 def test_memoised_source_positions_are_taichis_own_text():
     """runtime._memoise_source_positions keeps Taichi's formatted source position per place in the
     source: every text it returns while a kernel compiles is the one Taichi's own formatter
