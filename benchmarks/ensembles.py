@@ -23,10 +23,18 @@ Usage::
     python benchmarks/ensembles.py analyse [--scale 1]
     python benchmarks/ensembles.py run --scenes sediment --scale 1.5 --seeds 8 --steps 10000
     python benchmarks/ensembles.py convergence [--scenes sediment,porous] [--scales 1,1.5,2]
+    python benchmarks/ensembles.py couplings --scenes sediment --seeds 8 [--couplings ...] [--run]
 
 ``--steps N`` shortens a run to the dimensionless time of N steps at s = 1 (the scene's
 ``--set steps=N``, which the scale multiplies by s^2); such parts are named ``..._stepsN_...``
-and only ``convergence`` reads them. ``convergence`` compares the scales at equal dimensionless
+and only ``convergence`` reads them.
+
+``couplings`` (issue 11: both experiments with each coupling) runs one sweep per scene over
+``--grid coupling=...`` (``benchmarks/out/ensembles/<scene>_couplings_seeds<first>-<last>``, with
+``--run``; without it only the analysis) and writes each coupling's ensemble statistics, the
+same as ``analyse``'s, with each coupling's difference to the first one (the source study's
+``inamuro``) and the 95 % interval of that difference, to
+``benchmarks/out/ensembles_couplings.{csv,json}`` and ``assets/ensembles_couplings_<scene>.png``. ``convergence`` compares the scales at equal dimensionless
 times t* = t nu / D^2 (the scenes' ``time_star`` column): each diagnostic's ensemble mean with
 its bootstrap interval per scale, and each scale's difference to the finest one with the
 interval of the difference (``stats.bootstrap_difference_ci``), in
@@ -361,9 +369,111 @@ def plot_convergence(scene: str, point: str, members: dict, grid: np.ndarray, pa
     plt.close(fig)
 
 
+#: the couplings compared by ``couplings``, the source study's first
+COUPLINGS = ("inamuro", "inamuro_exact", "bounce_back", "psm")
+
+
+def couplings_dir(scene: str, first: int, seeds: int) -> Path:
+    return OUT / "ensembles" / f"{scene}_couplings_seeds{first}-{first + seeds - 1}"
+
+
+def run_coupling_sweeps(scenes: list[str], couplings: list[str], seeds: int, first: int, workers: int,
+                        fp: int) -> None:
+    for scene in scenes:
+        command = [sys.executable, "-m", "taichi_lbmdem.sweep", str(ROOT / "scenes" / f"{scene}.py"),
+                   "--seeds", str(seeds), "--seed-start", str(first), "--workers", str(workers), "--fp", str(fp),
+                   *GRIDS[scene], "--grid", "coupling=" + ",".join(couplings),
+                   "--out", str(couplings_dir(scene, first, seeds))]
+        print(" ".join(command), flush=True)
+        subprocess.run(command, check=False, cwd=ROOT,
+                       env={**os.environ, "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT),
+                                                                               os.environ.get("PYTHONPATH")]))})
+
+
+#: scene: the final diagnostics compared between couplings (their values at the run's end)
+COUPLING_COLUMNS = {"sediment": ["bed_porosity", "bed_height", "bed_sag", "mass_drift"],
+                    "porous": ["penetration_mean", "penetration_max", "permeability", "mass_drift"]}
+
+
+def coupling_statistics(scene: str, directories: list[Path], couplings: list[str]) -> dict:
+    """Per coupling (and porous model): each column's ensemble interval at the end of the runs
+    (sediment: also at BED_FORMED_STEP, the decrease between, and the probability of a sag), and
+    its difference to the first coupling's with the 95 % bootstrap interval of the difference."""
+    from taichi_lbmdem import stats
+
+    runs = load_runs(directories)
+    models = sorted({run.get("model", "") for run in runs})
+    result: dict = {}
+    for model in models:
+        finals: dict = {}
+        for coupling in couplings:
+            members = [run for run in runs if run["coupling"] == coupling and run.get("model", "") == model]
+            if not members:
+                continue
+            key = coupling if not model else f"model{model}_{coupling}"
+            entry = {column: interval([run["series"][column][-1] for run in members])
+                     for column in COUPLING_COLUMNS[scene]}
+            finals[coupling] = {column: [run["series"][column][-1] for run in members]
+                                for column in COUPLING_COLUMNS[scene]}
+            if scene == "sediment":
+                entry.update(sediment_statistics(members)[0])
+                finals[coupling]["bed_porosity_decrease"] = [
+                    at_step(run, "bed_porosity", BED_FORMED_STEP) - run["series"]["bed_porosity"][-1]
+                    for run in members]
+            entry["process_seconds"] = interval([float(run["process_seconds"]) for run in members])
+            result[key] = entry
+        base = couplings[0]
+        for coupling, values in finals.items():
+            if coupling == base or base not in finals:
+                continue
+            key = coupling if not model else f"model{model}_{coupling}"
+            result[key]["minus_" + base] = {
+                column: dict(zip(("difference", "ci_low", "ci_high"),
+                                 (float(np.mean(values[column]) - np.mean(finals[base][column])),
+                                  *stats.bootstrap_difference_ci(values[column], finals[base][column]))))
+                for column in values}
+    return result
+
+
+def plot_couplings(scene: str, result: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    columns = COUPLING_COLUMNS[scene][:3]
+    fig, axes = plt.subplots(1, len(columns), figsize=(4 * len(columns), 3.6), constrained_layout=True)
+    names = list(result)
+    for ax, column in zip(axes, columns):
+        for k, name in enumerate(names):
+            entry = result[name][column]
+            ax.errorbar([k], [entry["mean"]], yerr=[[entry["mean"] - entry["ci_low"]], [entry["ci_high"] - entry["mean"]]],
+                        fmt="o", color=f"C{k % 10}", capsize=4)
+        ax.set_xticks(range(len(names)), names, rotation=30, ha="right")
+        ax.set_ylabel(f"final {column}")
+    fig.suptitle(f"{scene}: ensemble means per coupling (bars: 95 % bootstrap CI, n = {result[names[0]][columns[0]]['n']})")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def couplings_analysis(scenes: list[str], couplings: list[str]) -> dict:
+    document: dict = {"date": time.strftime("%Y-%m-%d %H:%M"), "couplings": couplings}
+    for scene in scenes:
+        directories = sorted(d for d in (OUT / "ensembles").glob(f"{scene}_couplings_seeds*")
+                             if (d / "runs.csv").exists())
+        if not directories:
+            continue
+        document[scene] = coupling_statistics(scene, directories, couplings)
+        plot_couplings(scene, document[scene], ROOT / "assets" / f"ensembles_couplings_{scene}.png")
+    rows: list[dict] = []
+    flatten("", {k: v for k, v in document.items() if k in scenes}, rows)
+    write_table(OUT / "ensembles_couplings", rows, document)
+    return document
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("action", choices=["run", "analyse", "convergence"])
+    p.add_argument("action", choices=["run", "analyse", "convergence", "couplings"])
     p.add_argument("--scenes", default="sediment,porous")
     p.add_argument("--seeds", type=int, default=16)
     p.add_argument("--seed-start", type=int, default=1)
@@ -373,8 +483,17 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=0,
                    help="run: shorten to the dimensionless time of this many steps at s = 1 (0: the scene's)")
     p.add_argument("--scales", default="1,1.5,2", help="convergence: the scales to compare")
+    p.add_argument("--couplings", default=",".join(COUPLINGS), help="couplings: the couplings, the reference first")
+    p.add_argument("--run", action="store_true", help="couplings: run the sweeps first (else only the analysis)")
     args = p.parse_args(argv)
     import json
+
+    if args.action == "couplings":
+        couplings = args.couplings.split(",")
+        if args.run:
+            run_coupling_sweeps(args.scenes.split(","), couplings, args.seeds, args.seed_start, args.workers, args.fp)
+        print(json.dumps(couplings_analysis(args.scenes.split(","), couplings), indent=1, default=float))
+        return 0
 
     if args.action == "convergence":
         scales = [float(v) for v in args.scales.split(",")]
