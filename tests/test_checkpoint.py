@@ -99,14 +99,20 @@ def assert_same_run(reference: Path, victim: Path) -> None:
     assert imageio_ffmpeg.count_frames_and_secs(str(victim / "animation.mp4"))[0] == frames
 
 
+#: a fluid-only case for the default suite: an optimised build of the disc scenes' kernels takes
+#: about a minute of CPU, the channel's a few seconds (the compiler settings are process-wide)
+FAST_COMPILE_CASES = {**KILL_CASES, "channel": (ROOT / "scenes" / "poiseuille.py", ["output_every=50"], 1600, 0)}
+
+
 @pytest.mark.parametrize("case", [
-    "sediment", pytest.param("porous", marks=pytest.mark.slow)])
+    "channel", pytest.param("sediment", marks=pytest.mark.slow), pytest.param("porous", marks=pytest.mark.slow)])
 def test_fast_compile_is_bit_identical_to_the_optimised_build(tmp_path, case):
     """The suite runs on kernels compiled without optimisation passes (tests/conftest.py); users
     run the optimised build. With strict IEEE arithmetic the two give the same files bit for bit
-    (the sediment box: walls, settling discs and the DEM sub-steps, not yet in contact after 300
-    steps; the porous channel: the periodic pressure drop, fixed grains, mobile fines)."""
-    scene, sets, steps, _ = KILL_CASES[case]
+    (the channel: the periodic pressure drop between Inamuro walls; the sediment box: walls,
+    settling discs and the DEM sub-steps, not yet in contact after 300 steps; the porous channel:
+    the periodic pressure drop, fixed grains, mobile fines)."""
+    scene, sets, steps, _ = FAST_COMPILE_CASES[case]
     args = ["--fp", "32", "--steps", str(steps // 4), *[a for s in sets for a in ("--set", s)]]
     runs = {fast: cli([str(scene)], tmp_path / f"fast_{fast}", *args, threads=1, fast_compile=fast)
             for fast in (True, False)}
@@ -116,7 +122,14 @@ def test_fast_compile_is_bit_identical_to_the_optimised_build(tmp_path, case):
     fast, optimised = tmp_path / "fast_True", tmp_path / "fast_False"
     assert json.loads((fast / "params.json").read_text())["fast_compile"] is True
     assert json.loads((optimised / "params.json").read_text())["fast_compile"] is False
-    assert_same_run(optimised, fast)
+    if case == "channel":
+        assert (optimised / "timeseries.csv").read_bytes() == (fast / "timeseries.csv").read_bytes()
+        timing = {"wall_seconds", "mlups"}
+        a, b = summary(optimised), summary(fast)
+        assert {k: v for k, v in a.items() if k not in timing} == {k: v for k, v in b.items() if k not in timing}
+        assert a["status"] == "ok" and a["steps"] == steps // 4 and a["l2_error"] > 0
+    else:
+        assert_same_run(optimised, fast)
 
 
 def test_killed_sediment_run_resumes_bit_identical(tmp_path):
