@@ -39,6 +39,8 @@ def init(arch: str = "cpu", fp: int = 32, threads: int | None = None, debug: boo
     control-flow-graph passes). Kernels then compile several times faster and step somewhat
     slower, with the same results bit for bit: the arithmetic is strict IEEE (no fast-math), so
     no optimiser may reorder it. For short runs, sweeps of short runs, and the test suite.
+    TAICHI_LBMDEM_PARALLEL_MIN_WORK, when set, replaces :data:`PARALLEL_MIN_WORK` (the CPU loop
+    schedule's threshold) for the Simulations built afterwards.
     """
     import taichi as ti
 
@@ -51,6 +53,7 @@ def init(arch: str = "cpu", fp: int = 32, threads: int | None = None, debug: boo
     threads = check_threads(threads)
     if fast_compile is None:
         fast_compile = fast_compile_requested()
+    parallel_min_work = parallel_min_work_requested()
     wanted = (arch_enum, fp, threads, debug, profile, bool(fast_compile))
     if _state.get("settings") == wanted:
         return
@@ -88,6 +91,9 @@ def init(arch: str = "cpu", fp: int = 32, threads: int | None = None, debug: boo
         raise ConfigError(f"--arch {arch}: Taichi could not start this backend ({exc}); use --arch cpu") from None
     _memoise_source_positions()
     _memoise_kernel_sources()
+    if parallel_min_work is not None:
+        global PARALLEL_MIN_WORK
+        PARALLEL_MIN_WORK = parallel_min_work
     _state["settings"] = wanted
     _state["arch_name"] = str(ti.lang.impl.current_cfg().arch).split(".")[-1]
     _bind_vector_types(ti.f32 if fp == 32 else ti.f64)
@@ -272,8 +278,27 @@ def arch_option() -> str:
 #: Measured there (benchmarks/loop_schedule.py, 2 threads, f32), every loop serial beat every
 #: loop parallel in the sediment box (81^2, 1.7x), the porous channel (350 x 100, 1.5x) and
 #: channels of 256^2 (1.6x) and 512^2 (1.1x). On a machine whose threads scale better the
-#: break-even is lower: the script measures it; set this before building a Simulation.
+#: break-even is lower: the script measures it; set this (or TAICHI_LBMDEM_PARALLEL_MIN_WORK, read
+#: by :func:`init`) before building a Simulation.
 PARALLEL_MIN_WORK = 300_000
+#: The environment variable that sets PARALLEL_MIN_WORK at :func:`init` (a subprocess inherits it).
+PARALLEL_MIN_WORK_VARIABLE = "TAICHI_LBMDEM_PARALLEL_MIN_WORK"
+
+
+def parallel_min_work_requested() -> float | None:
+    """TAICHI_LBMDEM_PARALLEL_MIN_WORK as a threshold (a number >= 0; ``inf``: every CPU loop
+    serial), or None when it is unset."""
+    text = os.environ.get(PARALLEL_MIN_WORK_VARIABLE, "").strip()
+    if not text:
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not value >= 0.0:  # also NaN
+        raise ConfigError(f"{PARALLEL_MIN_WORK_VARIABLE}={text!r} is not a loop size; set it to a number of "
+                          "node updates >= 0 (0: every loop parallel, inf: every loop serial), or unset it")
+    return value
 
 
 def parallel_pays(work: float) -> bool:

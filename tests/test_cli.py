@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 
+from taichi_lbmdem import runtime
 from taichi_lbmdem.cli import main
 from taichi_lbmdem.runtime import worker_env
 
@@ -139,6 +140,30 @@ def test_more_threads_than_four_per_core_are_refused(tmp_path, capsys):
         pytest.skip("64 threads are within 4 per core on this machine")
     code, err = run_cli([POISEUILLE, "--out", str(tmp_path / "r"), "--quiet", "--threads", "64"], capsys)
     assert code == 2 and "--threads 64" in one_error_line(err) and "cores" in err
+    assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("text, threshold", [("0", 0.0), ("1e5", 1e5), ("inf", float("inf")), ("", None)])
+def test_parallel_min_work_variable_reads_the_loop_schedule(monkeypatch, text, threshold):
+    monkeypatch.setenv(runtime.PARALLEL_MIN_WORK_VARIABLE, text)
+    assert runtime.parallel_min_work_requested() == threshold
+
+
+def test_parallel_min_work_variable_sets_the_schedule_in_a_new_process():
+    """TAICHI_LBMDEM_PARALLEL_MIN_WORK=0 (2 threads): init makes every CPU loop parallel."""
+    code = ("from taichi_lbmdem import runtime; runtime.init('cpu', 32, threads=2); "
+            "print(runtime.PARALLEL_MIN_WORK, runtime.parallel_pays(10))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          env={**worker_env(), runtime.PARALLEL_MIN_WORK_VARIABLE: "0"})
+    assert proc.returncode == 0 and proc.stdout.split()[-2:] == ["0.0", "True"], proc.stderr
+
+
+@pytest.mark.parametrize("text", ["-1", "nan", "many"])
+def test_bad_parallel_min_work_is_refused_in_one_line(tmp_path, capsys, monkeypatch, text):
+    monkeypatch.setenv(runtime.PARALLEL_MIN_WORK_VARIABLE, text)
+    code, err = run_cli([POISEUILLE, "--out", str(tmp_path / "r"), "--quiet", "--steps", "10"], capsys)
+    line = one_error_line(err)
+    assert code == 2 and f"{runtime.PARALLEL_MIN_WORK_VARIABLE}={text!r}" in line and ">= 0" in line
     assert not (tmp_path / "r").exists()
 
 
