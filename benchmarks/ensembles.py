@@ -449,9 +449,10 @@ def plot_couplings(scene: str, result: dict, path: Path) -> None:
             entry = result[name][column]
             ax.errorbar([k], [entry["mean"]], yerr=[[entry["mean"] - entry["ci_low"]], [entry["ci_high"] - entry["mean"]]],
                         fmt="o", color=f"C{k % 10}", capsize=4)
-        ax.set_xticks(range(len(names)), names, rotation=30, ha="right")
+        ax.set_xticks(range(len(names)), [f"{name} (n = {result[name][column]['n']})" for name in names],
+                      rotation=30, ha="right")
         ax.set_ylabel(f"final {column}")
-    fig.suptitle(f"{scene}: ensemble means per coupling (bars: 95 % bootstrap CI, n = {result[names[0]][columns[0]]['n']})")
+    fig.suptitle(f"{scene}: ensemble means per coupling (bars: 95 % bootstrap CI; n: the runs that ended ok)")
     fig.savefig(path, dpi=120)
     plt.close(fig)
 
