@@ -70,6 +70,9 @@ WALL_LAYER_OFFSET = 0.5
 #: Bounce-back: the largest sealed cavity (fluid nodes cut off from the rest of the fluid by
 #: touching discs and grains) that is covered and holds its fluid (Coupling.cover_pockets).
 POCKET_NODES = 4
+#: ... and the largest that stays covered once held: a held cavity opens only when it joins more
+#: fluid than this (the hysteresis that keeps a cavity at the threshold from opening and closing).
+POCKET_KEEP_NODES = 12
 
 
 #: How far beyond R a disc covers nodes, per coupling: Inamuro's wall layer straddles the surface;
@@ -273,7 +276,16 @@ class Coupling:
         of its nodes had one fluid neighbour, the other), then a three-node one at step 16,650.
         A node next to the disc is covered when the flood fill of its fluid region
         (:meth:`sealed_region`) stops before POCKET_NODES + 1 nodes. Two passes: the second covers
-        the rest of a cavity whose nodes touch the disc only through the ones the first covered."""
+        the rest of a cavity whose nodes touch the disc only through the ones the first covered.
+
+        Hysteresis: a node held last step (covered by a disc or as a cavity) stays covered while its
+        region has at most POCKET_KEEP_NODES nodes. Without it a cavity at the threshold flickers:
+        in the sediment box under bounce-back (seed 4), three resting discs enclosed five held
+        nodes; each time a disc's small motion uncovered one more, the region of five opened for
+        one step with the held fluid's density (drained to 0.11 when the cavity was first sealed),
+        pulling a disc with a link force of 0.86 (26 times its buoyant weight) that moved the discs
+        back over it; the cycle repeated every 12 steps with the disc at up to 6.7e-3 and ended in
+        a negative density at step 50,250."""
         for _sweep in ti.static(range(2)):
             side = ti.static(2 * self.half_list + 1)
             ti.loop_config(serialize=self.serial)
@@ -288,7 +300,10 @@ class Coupling:
                             touches = True
                     sealed = False
                     if touches:
-                        sealed = self.sealed_region(s, x, y, POCKET_NODES)
+                        if s.seen[x, y] == s.surface_tick[None] and s.prev_type[x, y] == NodeType.SOLID:
+                            sealed = self.sealed_region(s, x, y, POCKET_KEEP_NODES)
+                        else:
+                            sealed = self.sealed_region(s, x, y, POCKET_NODES)
                     if sealed and touches:
                         ti.atomic_max(s.owner[x, y], p)
                         s.node_type[x, y] = ti.cast(NodeType.SOLID, ti.u8)

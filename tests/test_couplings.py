@@ -235,6 +235,64 @@ def test_sealed_two_node_cavity_keeps_its_fluid_under_bounce_back():
     assert abs(sim.mass() / m0 - 1) < (1e-13 if node_fp() == 64 else 1e-6)
 
 
+def enclosed_regions(solid: np.ndarray, largest: int) -> list[set]:
+    """The regions of non-solid nodes (8-connected, as Coupling.sealed_region walks them) with at
+    most ``largest`` nodes: a flood fill in NumPy, independent of the coupling's."""
+    seen = solid.copy()
+    regions = []
+    for start in zip(*np.nonzero(~solid)):
+        if seen[start]:
+            continue
+        region, todo = set(), [start]
+        seen[start] = True
+        while todo:
+            x, y = todo.pop()
+            region.add((x, y))
+            for i in range(1, 9):
+                n = ((x + CX[i]) % solid.shape[0], (y + CY[i]) % solid.shape[1])
+                if not seen[n]:
+                    seen[n] = True
+                    todo.append(n)
+        if len(region) <= largest:
+            regions.append(region)
+    return regions
+
+
+def test_a_held_cavity_at_the_size_threshold_stays_covered_under_bounce_back():
+    """Reference: the hysteresis of Coupling.cover_pockets. Three held discs (R = 5, rho_s = 1e6)
+    at rest, 0.006 to 0.06 apart, in fluid at rest in a periodic 40^2 box, enclose a cavity of
+    POCKET_NODES = 4 nodes, which is covered. Moving the top disc up by 0.1 between steps makes
+    it a sealed cavity of 5 nodes (the node the disc leaves joins it); moving it back, 4 again.
+    A held cavity must stay covered while it is sealed (up to POCKET_KEEP_NODES), whichever way
+    the discs move. Before the hysteresis the cavity of 5 opened for a step at each such move,
+    with the density its fluid had when it was first sealed: in the sediment box (seed 4) that
+    was 0.11, and the discs, pulled into it each time, were driven at up to 6.7e-3 in a bed at
+    rest until the run diverged. The fluid mass stays exact (tolerance as in the tests above)."""
+    from taichi_lbmdem.coupling import POCKET_KEEP_NODES, POCKET_NODES
+
+    x = np.array([20.73, 30.79, 25.76])
+    y = np.array([15.19, 15.19, 23.84])
+    scene = Scene("threshold", 40, 40, 0.8)
+    scene.add_particles(list(x), list(y), [10.0] * 3, [1e6] * 3, coupling="bounce_back")
+    sim = Simulation(scene)
+    nodes = np.stack(np.meshgrid(np.arange(40), np.arange(40), indexing="ij"))
+    m0 = sim.mass()
+    for shift in (0.0, 0.1, 0.0, 0.1, 0.0):
+        top = (float(x[2]), float(y[2] + shift))
+        sim.particles.state.pos[2] = top
+        sim.advance(1)
+        centres = [(x[0], y[0]), (x[1], y[1]), top]
+        inside = np.zeros((40, 40), dtype=bool)
+        for cx, cy in centres:
+            inside |= (nodes[0] - cx) ** 2 + (nodes[1] - cy) ** 2 < 25.0
+        (cavity,) = enclosed_regions(inside, POCKET_KEEP_NODES)
+        assert len(cavity) == (POCKET_NODES if shift == 0.0 else POCKET_NODES + 1)
+        fluid = sim.fluid_mask
+        opened = sorted(node for node in cavity if fluid[node])
+        assert not opened, f"top disc moved by {shift}: cavity nodes {opened} opened"
+    assert abs(sim.mass() / m0 - 1) < (1e-13 if node_fp() == 64 else 1e-6)
+
+
 # ------------------------------------------------------------------------------ invariants
 @pytest.mark.parametrize("coupling", [pytest.param("bounce_back", marks=pytest.mark.slow), "psm"])
 def test_fluid_and_discs_conserve_momentum_and_mass_together(coupling):
