@@ -117,11 +117,13 @@ class IndexList:
         self.ids.from_numpy(padded)
         self.count[None] = len(ids)
         self.size = len(ids)
+        self.ids_np = ids  # the listed indices, for set-up in Python (a to_numpy compiles a kernel)
 
     def append(self, i: int) -> None:
         if self.size >= self.ids.shape[0]:
             raise ConfigError("no spare slot left in the coupling's disc lists")
         self.ids[self.size] = i
+        self.ids_np = np.append(self.ids_np, np.int32(i))
         self.size += 1
         self.count[None] = self.size
 
@@ -147,7 +149,7 @@ class Coupling:
         spare = particles.capacity - particles.n  # discs added later are mobile and measured
         self.mobile = IndexList(mobile, spare)
         self.measured = IndexList(measured, spare)
-        radii = particles.props.radius.to_numpy()[mobile] if len(mobile) else np.zeros(1)
+        radii = particles.props.radius_np()[mobile] if len(mobile) else np.zeros(1)
         # half-widths of the box of a disc's nodes (its covered radius) and of the box they can
         # have occupied at the last step (plus one node of motion: the Mach guard keeps |u| < 1)
         reach = COVER_OFFSET[self.kind] if self.holds_fluid else 0.7072  # a PSM cell's half diagonal
@@ -583,7 +585,7 @@ class SurfaceStress:
         theta = 2.0 * np.pi * (np.arange(config.points) + 0.5) / config.points
         self.normals = ti.Vector.field(2, float, shape=config.points)
         self.normals.from_numpy(np.stack([np.cos(theta), np.sin(theta)], axis=1).astype(runtime.numpy_float()))
-        measured_radii = geometry.particles.props.radius.to_numpy()[geometry.measured.ids.to_numpy()[: self.measured.size]]
+        measured_radii = geometry.particles.props.radius_np()[geometry.measured.ids_np]
         # the bilinear stencils of the circle R + delta lie within floor(centre) -+ stencil_half_width
         self.stencil_half_width = int(math.ceil(float(measured_radii.max(initial=0.0)) + config.offset)) + 1
         self.lanes = geometry.fluid.lanes

@@ -506,28 +506,23 @@ class FluidModel:
             extra = fraction > 0.0
         check_solid_thickness(types, normal)
         self.static_normal = ti.Vector.field(2, float, shape=(self.nx, self.ny))
-        self.static_normal.from_numpy(normal.astype(runtime.numpy_float()))
         self.static_type_field = ti.field(ti.u8, shape=(self.nx, self.ny))
-        self.static_type_field.from_numpy(types)
         # the static owners, to which the nodes a mobile disc leaves go back (coupling.py)
         self.static_owner_field = ti.field(ti.i32, shape=(self.nx, self.ny) if self.moving_solids else (1, 1))
-        if self.moving_solids:
-            self.static_owner_field.from_numpy(owner)
         self.static_types = types
         self.static_owner = owner
         self.has_solids = bool(mask.any()) or self.moving_solids
         self.static_fraction = ti.field(float, shape=(self.nx, self.ny) if self.psm else (1, 1))
         self.static_fraction_owner = ti.field(ti.i32, shape=(self.nx, self.ny) if self.psm else (1, 1))
-        if self.psm:
-            self.static_fraction.from_numpy(fraction.astype(runtime.numpy_float()))
-            self.static_fraction_owner.from_numpy(fraction_owner.astype(np.int32))
         nodes = special_node_list(types, extra)
         self.n_special = len(nodes)
         self.special_nodes = ti.Vector.field(2, ti.i32, shape=max(self.n_special, 1))
-        self.special_nodes.from_numpy(nodes if len(nodes) else np.zeros((1, 2), np.int32))
         body = wall_bodies(nodes, types, owner, self.domain, exempt, link_owner)
         self.special_body = ti.field(ti.i32, shape=max(self.n_special, 1))
-        self.special_body.from_numpy(body if len(body) else np.full(1, -1, np.int32))
+        real = runtime.numpy_float()
+        self._load_static(normal.astype(real), types, owner, fraction.astype(real), fraction_owner.astype(np.int32),
+                          nodes if len(nodes) else np.zeros((1, 2), np.int32),
+                          body.astype(np.int32) if len(body) else np.full(1, -1, np.int32))
         n_discs = self.discs.capacity if self.discs is not None else int(owner.max(initial=-1)) + 1
         self.n_bodies = WallBody.DISCS + max(n_discs, 0)
         # per wall body, its static wall nodes (the mobile discs' are counted by the coupling each step)
@@ -546,6 +541,36 @@ class FluidModel:
             n_discs=max(n_discs, 0), entries=max(self.n_special, 1) + max(self.surface_capacity, 1),
             streaming=cfg.streaming, periodic_x=self.periodic_x, periodic_y=self.periodic_y)
 
+    @ti.kernel
+    def _load_static(self, normal: ti.types.ndarray(), types: ti.types.ndarray(), owner: ti.types.ndarray(),
+                     fraction: ti.types.ndarray(), fraction_owner: ti.types.ndarray(), nodes: ti.types.ndarray(),
+                     body: ti.types.ndarray()):
+        """The static geometry into its fields, in one kernel (a from_numpy per field compiles a
+        kernel of its own: about 0.1 s each, for every new model)."""
+        for x, y in self.static_type_field:
+            self.static_type_field[x, y] = types[x, y]
+            self.static_normal[x, y] = tm.vec2(normal[x, y, 0], normal[x, y, 1])
+            if ti.static(self.moving_solids):
+                self.static_owner_field[x, y] = owner[x, y]
+            if ti.static(self.psm):
+                self.static_fraction[x, y] = fraction[x, y]
+                self.static_fraction_owner[x, y] = fraction_owner[x, y]
+        for n in self.special_body:
+            self.special_nodes[n] = ti.Vector([nodes[n, 0], nodes[n, 1]])
+            self.special_body[n] = body[n]
+
+    @ti.kernel
+    def _load_geometry(self, s: ti.template(), types: ti.types.ndarray(), owner: ti.types.ndarray(),
+                       body_nodes: ti.types.ndarray(), solid_nodes: ti.types.ndarray()):
+        """A state's node types, owners and per-body counts, in one kernel (see _load_static)."""
+        for x, y in s.node_type:
+            s.node_type[x, y] = types[x, y]
+            s.owner[x, y] = owner[x, y]
+        for b in s.body_nodes:
+            s.body_nodes[b] = body_nodes[b]
+        for p in s.solid_nodes:
+            s.solid_nodes[p] = solid_nodes[p]
+
     # ------------------------------------------------------------------ state
     def make_state(self, rho: np.ndarray | float = 1.0, velocity: np.ndarray | None = None) -> FluidState:
         """A state at equilibrium with the given density (nx, ny) and velocity (nx, ny, 2)."""
@@ -562,13 +587,11 @@ class FluidModel:
             clear_fields(state)
         state.parity = 0
         state.steps_done = 0
-        state.node_type.from_numpy(self.static_types)
-        state.owner.from_numpy(self.static_owner)
         state.delta_rho[None] = 3.0 * self.domain.pressure_drop  # p = rho/3
-        state.body_nodes.from_numpy(self.static_body_nodes)
         owners = self.static_owner[self.static_types == NodeType.SOLID]
-        state.solid_nodes.from_numpy(np.bincount(owners[owners >= 0], minlength=state.solid_nodes.shape[0])
-                                     [: state.solid_nodes.shape[0]].astype(np.int32))
+        solid_nodes = np.bincount(owners[owners >= 0], minlength=state.solid_nodes.shape[0])
+        self._load_geometry(state, self.static_types, self.static_owner, self.static_body_nodes,
+                            solid_nodes[: state.solid_nodes.shape[0]].astype(np.int32))
         rho = np.broadcast_to(np.asarray(rho, dtype=np.float64), (self.nx, self.ny))
         u = np.zeros((self.nx, self.ny, 2)) if velocity is None else np.asarray(velocity, dtype=np.float64)
         g = equilibrium_numpy(rho, u[..., 0], u[..., 1]) - np.asarray(WEIGHTS).reshape(Q, 1, 1)
@@ -1235,6 +1258,22 @@ class FluidModel:
     def compute_moments(self, state: FluidState) -> None:
         """Fill state.drho and state.velocity from the current populations."""
         self._moments(state, state.parity)
+
+    def moments(self, state: FluidState) -> tuple[np.ndarray, np.ndarray]:
+        """(rho - 1, u) now at every node, float64, shapes (nx, ny) and (nx, ny, 2):
+        :meth:`compute_moments`, then both fields out in one kernel."""
+        self.compute_moments(state)
+        drho = np.empty((self.nx, self.ny), dtype=runtime.numpy_float())
+        u = np.empty((self.nx, self.ny, 2), dtype=runtime.numpy_float())
+        self._export_moments(state, drho, u)
+        return drho.astype(np.float64), u.astype(np.float64)
+
+    @ti.kernel
+    def _export_moments(self, s: ti.template(), drho: ti.types.ndarray(), u: ti.types.ndarray()):
+        for x, y in s.drho:
+            drho[x, y] = s.drho[x, y]
+            u[x, y, 0] = s.velocity[x, y][0]
+            u[x, y, 1] = s.velocity[x, y][1]
 
     def set_pressure_drop(self, state: FluidState, dp: float) -> None:
         """Change the state's pressure drop per period (scenes driven by one); takes effect at the next step."""

@@ -184,6 +184,11 @@ class DiscProperties:
         self.mobile_ids = ti.field(ti.i32, shape=max(mobile_capacity, 1))
         self.mobile_count = ti.field(ti.i32, shape=())
 
+    def radius_np(self) -> np.ndarray:
+        """The radii as the ``radius`` field holds them (half the diameters in the run's
+        precision), float64, without reading the field back (a to_numpy compiles a kernel)."""
+        return (0.5 * np.asarray(self.diameter_np, dtype=np.float64)).astype(runtime.numpy_float()).astype(np.float64)
+
     def spare_template(self) -> int | None:
         """The disc that spare slots copy: the first mobile one (None without mobile discs)."""
         mobile = np.flatnonzero(~self.fixed_np[: self.capacity])

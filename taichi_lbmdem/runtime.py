@@ -34,11 +34,13 @@ def init(arch: str = "cpu", fp: int = 32, threads: int | None = None, debug: boo
     threads: CPU worker threads (default: all cores). A second call with the same settings is a
     no-op; with different settings it is an error, since Taichi fields cannot change precision.
     profile: Taichi's kernel profiler, per offloaded task (benchmarks/coupled_stages.py).
-    fast_compile: skip Taichi's and LLVM's optimisation passes (default: TAICHI_LBMDEM_FAST_COMPILE,
-    else off): LLVM at opt_level 0, and none of Taichi's own IR optimisations (its advanced and
-    control-flow-graph passes). Kernels then compile several times faster and step somewhat
-    slower, with the same results bit for bit: the arithmetic is strict IEEE (no fast-math), so
-    no optimiser may reorder it. For short runs, sweeps of short runs, and the test suite.
+    fast_compile: skip Taichi's own optimisation passes (default: TAICHI_LBMDEM_FAST_COMPILE,
+    else off): its advanced and control-flow-graph IR passes. Kernels then compile faster (the
+    sediment box's 10.2 -> 8.0 CPU-s) and step somewhat slower, with the same results bit for
+    bit: the arithmetic is strict IEEE (no fast-math), so no optimiser may reorder it. For short
+    runs, sweeps of short runs, and the test suite. (opt_level is set to 0 too, but Taichi 1.7's
+    CPU back end runs LLVM's own pipeline whatever it is: measured, the same compile time at 0
+    and 3.)
     TAICHI_LBMDEM_PARALLEL_MIN_WORK, when set, replaces :data:`PARALLEL_MIN_WORK` (the CPU loop
     schedule's threshold) for the Simulations built afterwards.
     """

@@ -307,10 +307,7 @@ class Simulation:
     def _moments(self):
         if "moments" not in self._cache:
             self._require_open()
-            self.model.compute_moments(self.state)
-            drho = self.state.drho.to_numpy().astype(np.float64)
-            u = self.state.velocity.to_numpy().astype(np.float64)
-            self._cache["moments"] = (drho, u)
+            self._cache["moments"] = self.model.moments(self.state)
         return self._cache["moments"]
 
     def density(self) -> np.ndarray:
