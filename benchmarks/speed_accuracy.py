@@ -189,7 +189,7 @@ def case_poiseuille(cfg: dict) -> dict:
     h = int(cfg["H"])
     tau, nx = 1.0, 4
     nu = (tau - 0.5) / 3.0
-    u_max = 0.32 / h  # diffusive scaling, as tests/test_fluid_flows.py (H = 8: 0.04)
+    u_max = 0.32 / h  # diffusive scaling, as tests/test_channel_flows.py (H = 8: 0.04)
     gradient = u_max * 8.0 * nu / h**2
     dp = gradient * nx
     steps = 8 * h * h  # 1.33 H^2/nu

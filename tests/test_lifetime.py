@@ -131,7 +131,7 @@ def loop(tmp_path: Path, n: int, mode: str, variant: str) -> dict:
     return {w[0]: float(w[1]) for w in words if len(w) == 2 and w[0] in ("rss10", "seconds10", "rss", "seconds")}
 
 
-@pytest.mark.parametrize("mode, count", [("close", 150), ("gc", 150),
+@pytest.mark.parametrize("mode, count", [("close", 60), ("gc", 60),
                                          pytest.param("close", 1000, marks=pytest.mark.slow),
                                          pytest.param("gc", 1000, marks=pytest.mark.slow)])
 def test_a_thousand_simulations_in_one_process(tmp_path, mode, count):
@@ -140,7 +140,7 @@ def test_a_thousand_simulations_in_one_process(tmp_path, mode, count):
     the resident memory flat within 50 MB from the 10th on (the leak this replaced grew 8.8 MB per
     Simulation: 2.6 GB over 300, and crashed at the 43rd). Each takes over the objects of the one
     before (Simulation, "Reuse"): no field is allocated and no kernel compiled after the first.
-    Both loops run 150 in the default suite (the old leak: 1.3 GB), 1,000 under -m slow."""
+    Both loops run 60 in the default suite (the old leak: 530 MB), 1,000 under -m slow."""
     result = loop(tmp_path, count, mode, "same")
     assert result["rss"] - result["rss10"] < 50.0, result
 

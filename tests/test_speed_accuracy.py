@@ -30,7 +30,7 @@ def _module():
 def test_worker_poiseuille_error_matches_the_fluid_tests():
     """Reference: the pressure-driven channel at H = 8, diffusive scaling (u_max = 0.04, tau = 1,
     8 H^2 steps), relative L2 = 2.80e-3 against the exact parabola in fp64, with BGK and MRT
-    (tests/test_fluid_flows.py: PRESSURE_MEASURED). Tolerance 2 % (measured 2.80403e-3 BGK,
+    (tests/test_channel_flows.py: PRESSURE_MEASURED). Tolerance 2 % (measured 2.80403e-3 BGK,
     2.80419e-3 MRT by the worker). The timing fields must be consistent; the operator knob must
     reach the scene (MRT's error differs from BGK's by 5.6e-5 relative, far more than their
     round-off of ~1e-14)."""
