@@ -340,6 +340,16 @@ def run_row(spec: RunSpec, out: Path, result: dict | None) -> dict | None:
     return row
 
 
+def earlier_process_seconds(runs_csv: Path) -> dict[str, str]:
+    """The process seconds an earlier invocation recorded in runs.csv, by run (the run
+    directories do not hold them): a resumed sweep keeps them for the runs it does not repeat."""
+    try:
+        with open(runs_csv, newline="") as fh:
+            return {row["run"]: row.get("process_seconds", "") for row in csv.DictReader(fh) if row.get("run")}
+    except (OSError, csv.Error):
+        return {}
+
+
 def _is_number(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
@@ -463,9 +473,11 @@ class Sweep:
         self.recorded = False  # sweep.json written: the tables may be too
         self.runs_written = -math.inf  # when runs.csv was last rewritten (time.monotonic)
         self.to_run: list[RunSpec] = []
+        measured = earlier_process_seconds(self.out / "runs.csv")
         for spec in specs:
             row = run_row(spec, self.out, None)
             if row is not None and row["status"] in KEPT_STATUSES:
+                row["process_seconds"] = measured.get(spec.name, "")
                 self.rows[spec.name] = row
                 continue
             writer = live_writer(self.out / "runs" / spec.name)

@@ -259,6 +259,9 @@ def test_a_killed_sweep_resumes_and_a_diverging_point_is_recorded(tmp_path):
     (out / "runs" / stale).mkdir(parents=True, exist_ok=True)
     (out / "runs" / stale / "summary.json").write_text(json.dumps({"status": "running"}))
     mtimes = {p: p.stat().st_mtime_ns for n in finished for p in (out / "runs" / n).rglob("*")}
+    # the killed sweep's runs.csv (rewritten at most every RUNS_CSV_SECONDS) may hold some of them
+    runs_csv = out / "runs.csv"
+    earlier = {r["run"]: r["process_seconds"] for r in read_csv(runs_csv)} if runs_csv.exists() else {}
     second = run_sweep(argv)
     assert second.returncode == 0, second.stderr
     assert f"{len(names) - len(finished)} to run, {len(finished)} finished before" in second.stderr
@@ -266,7 +269,9 @@ def test_a_killed_sweep_resumes_and_a_diverging_point_is_recorded(tmp_path):
     runs = {r["run"]: r for r in read_csv(out / "runs.csv")}
     assert list(runs) == names
     assert [runs[n]["status"] for n in names] == ["ok", "ok", "ok", "diverged"]
-    assert all((runs[n]["process_seconds"] == "") == (n in finished) for n in names)
+    # runs of this invocation measured now; the earlier ones keep what runs.csv had recorded
+    assert all(runs[n]["process_seconds"] == earlier.get(n, "") for n in finished)
+    assert all(float(runs[n]["process_seconds"]) > 0 for n in names if n not in finished)
     diverged = runs["dp=5"]
     assert diverged["exit_code"] == "3" and "diverged at step" in diverged["message"]
     assert diverged["seed"] == "" and int(diverged["steps"]) < 300
