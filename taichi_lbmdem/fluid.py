@@ -1063,7 +1063,16 @@ class FluidModel:
                                                        cu_w, u_w.dot(u_w))
                         g[i] = bfl_population(q, g_here[o], out_behind, g_here[i], moving, behind_ok, at_wall)
                         unknown[i] = 0.0
-                        exchange = (g_here[o] + g[i]) * c_o
+                        pressure_frame = 0.0
+                        if ti.static(self.with_pressure_jump):
+                            # node x as the disc sees it, k periods from where it is stored: its
+                            # density offset by the periodic pressure drop's jump (else the links
+                            # beyond the face push a disc straddling it back by dp per unit chord)
+                            periods_from_disc = int(ti.floor((self.discs.state.pos[p][0] + offset[0] - x)
+                                                             / ti.static(float(self.nx)) + 0.5))
+                            pressure_frame = 2.0 * WEIGHTS[i] * self.domain.density_jump(periods_from_disc,
+                                                                                          s.delta_rho[None])
+                        exchange = (g_here[o] + g[i] + pressure_frame) * c_o
                         ti.atomic_add(s.link_force[p], exchange)
                         ti.atomic_add(s.link_torque[p], cross2(offset + q * c_o, exchange))
         return g, unknown

@@ -101,7 +101,8 @@ CROSSING_LENGTH, CROSSING_WIDTH, CROSSING_DIAMETER = 64, 33, 8.0
 CROSSING_CASES = ("pressure_x", "force_x", "force_y", "diagonal")
 
 
-def crossing_scene(case: str, steps: int, save_every: int, tau: float = 0.8, u_max: float = 0.03) -> Scene:
+def crossing_scene(case: str, steps: int, save_every: int, tau: float = 0.8, u_max: float = 0.03,
+                   coupling: str = "inamuro") -> Scene:
     """A neutrally buoyant disc (D = 8) carried by the flow across periodic faces.
 
     pressure_x / force_x: a channel 64 long (walls at y = 0 and y = 32) periodic along x, driven
@@ -127,7 +128,8 @@ def crossing_scene(case: str, steps: int, save_every: int, tau: float = 0.8, u_m
         if case == "pressure_x":  # p(x + L) = p(x) - dp, linear in between
             rho = 1.0 + 3.0 * g * length * (0.5 - (np.arange(length)[:, None] + 0.5) / length) * np.ones((1, width))
         scene.set_initial(rho, u)
-        scene.add_particles([20.0], [offset], [diameter], [1.0], vx=[u_disc], save_every=save_every)
+        scene.add_particles([20.0], [offset], [diameter], [1.0], vx=[u_disc], save_every=save_every,
+                            coupling=coupling)
     elif case == "force_y":
         walls = {Face.LEFT: Wall(), Face.RIGHT: Wall()}
         scene = Scene(case, width, length, tau, walls=walls, body_force=(0.0, g), steps=steps, output_every=save_every)

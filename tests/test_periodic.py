@@ -30,7 +30,9 @@ LENGTH, WIDTH, DIAMETER = validation.CROSSING_LENGTH, validation.CROSSING_WIDTH,
 
 
 def crossing_scene(case: str) -> Scene:
-    return validation.crossing_scene(case, CROSSING_STEPS, SAVE_EVERY)
+    """``case``: validation.crossing_scene's, with ``+coupling`` for another coupling than Inamuro's."""
+    drive, _, coupling = case.partition("+")
+    return validation.crossing_scene(drive, CROSSING_STEPS, SAVE_EVERY, coupling=coupling or "inamuro")
 
 
 class CrossingRuns(dict):
@@ -64,7 +66,8 @@ def along_flow(case: str, frames: dict):
     return np.unwrap(frames["x"][:, 0], period=LENGTH), frames["vx"][:, 0], LENGTH
 
 
-@pytest.mark.parametrize("case", ["pressure_x", pytest.param("force_x", marks=pytest.mark.slow),
+@pytest.mark.parametrize("case", ["pressure_x", "pressure_x+bounce_back",
+                                  pytest.param("force_x", marks=pytest.mark.slow),
                                   pytest.param("force_y", marks=pytest.mark.slow),
                                   pytest.param("diagonal", marks=pytest.mark.slow)])
 def test_disc_crosses_periodic_faces_smoothly(crossings, case):
@@ -74,7 +77,11 @@ def test_disc_crosses_periodic_faces_smoothly(crossings, case):
     being H^2/nu = 10^4 steps), at three crossings; the fluid mass within
     1e-6 relative per crossing (measured: round-off, <= 3e-15), and a smooth wrapped trajectory
     in particles.npz: the unwrapped positions advance by the recorded velocity (finite difference
-    against the mean of the two frames' velocities within 1 %), with at least three crossings."""
+    against the mean of the two frames' velocities within 1 %), with at least three crossings.
+    ``pressure_x+bounce_back``: the same under bounce-back, whose link exchange must read the
+    nodes beyond the face with the pressure drop's density jump (without it the disc, pushed back
+    by dp per unit of its chord beyond the face, stopped at the face: the porous scene's fines
+    piled there under bounce-back)."""
     frames, rows = crossings[case]
     s, v, period = along_flow(case, frames)
     crossed = int((s[-1] - s[0]) // period + (s[0] % period > s[-1] % period))
