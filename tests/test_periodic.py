@@ -198,7 +198,8 @@ def test_periodic_wraps_live_in_the_domain_only():
 
 
 @pytest.mark.slow
-def test_porous_model2_fines_do_not_pile_at_the_periodic_face(tmp_path):
+@pytest.mark.parametrize("coupling", ["inamuro", "bounce_back"])
+def test_porous_model2_fines_do_not_pile_at_the_periodic_face(tmp_path, coupling):
     """The porous scene's model 2 (the larger pressure drop), 30,000 steps: the fines leave the
     rock and re-enter at x = 0 instead of piling against the periodic face x = nx (before the fix
     15 lay within 6 nodes of it at 30,000 steps, stopped there for good). Frames every 500 steps.
@@ -209,10 +210,13 @@ def test_porous_model2_fines_do_not_pile_at_the_periodic_face(tmp_path):
     there, 3 of them a cohort leaving the rock together at 0.005-0.011 (the issue's snapshot
     criterion, at most 2 at step 30,000, is not met by this run). The same run under the
     equivalent body force: 0.18 on average; with the face moved into the rock: longest stay
-    1,000 steps, 0.33 on average (single chaotic runs, see the README)."""
+    1,000 steps, 0.33 on average (single chaotic runs, see the README). Under bounce-back, with
+    the link exchange reading the face's density jump: longest stay 1,500 steps, 0.46 on average,
+    17 crossed (fast build); without it (the ensemble's seed 1) 10,000 steps, 2.03, none crossed."""
     out = tmp_path / "model2"
     cmd = [sys.executable, "-m", "taichi_lbmdem", str(ROOT / "scenes" / "porous.py"), "--set", "model=2", "--steps",
-           "30000", "--no-video", "--quiet", "--out", str(out), "--fp", "32", "--set", "output_every=500"]
+           "30000", "--no-video", "--quiet", "--out", str(out), "--fp", "32", "--set", "output_every=500",
+           "--set", f"coupling={coupling}"]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=3600)
     assert proc.returncode == 0, proc.stderr
     frames = np.load(out / "particles.npz")
