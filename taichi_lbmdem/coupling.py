@@ -59,7 +59,7 @@ from .boundary import CouplingKind, NodeType
 from .equilibrium import equilibrium_deviation, momentum, vec9
 from .errors import ConfigError
 from .fluid import WallBody
-from .lattice import CX, CY, Q
+from .lattice import CX, CY, WEIGHTS, Q
 from .solid_links import cell_overlap
 
 # A disc covers the nodes within R + 1/2 of its centre. Its wall nodes, the outer layer of those,
@@ -101,6 +101,29 @@ class SurfaceStressConfig:
             raise ConfigError(f"stress_points={self.points} is too few; use at least 8 (the paper uses 400)")
         if not self.offset >= 1.0:
             raise ConfigError(f"stress offset={self.offset} must be >= 1 lattice unit so that the stencil stays out of the disc")
+
+
+#: the first-harmonic fit's lowest normal-matrix determinant, relative to that of as many
+#: samples spread over the whole circle (samples over a half circle give 0.19: the mean only)
+FIT_CONDITION = 0.25
+
+
+@ti.func
+def first_harmonic_fit(normal_matrix, moments):
+    """The coefficients (a, b, c) of v = a + b n_x + c n_y fitted by least squares to samples v_k
+    at points n_k on (about) the unit circle: normal_matrix and moments are the sums of h h^T and
+    v h over them, h = (1, n_x, n_y). A touching neighbour hides part of a disc's surface; this
+    carries the pressure of the wetted part across it, exactly for a uniform or linear field.
+    The mean alone where the samples span too short an arc to fix the first harmonics (the
+    normal matrix ill-conditioned), zero where there is no sample."""
+    coefficients = tm.vec3(0.0)
+    count = normal_matrix[0, 0]
+    # N points spread over the whole circle give det = N^3 / 4
+    if normal_matrix.determinant() > ti.static(FIT_CONDITION) * 0.25 * count * count * count:
+        coefficients = normal_matrix.inverse() @ moments
+    elif count > 0.0:
+        coefficients[0] = moments[0] / count
+    return coefficients
 
 
 @ti.data_oriented
@@ -685,30 +708,103 @@ class LinkForces:
     the partially saturated cells), plus the momentum of the nodes the disc uncovered and, under
     a body-force drive with bounce-back, G times the disc's solid nodes (the gradient the body
     force stands for acts on the solid; PSM books G B per cell with its solid term). Reads no
-    recorded moments."""
+    recorded moments.
+
+    Bounce-back's hidden links. The exchange books each link's deviation from the reference,
+    whose share pushes no closed body (FluidModel.bounce_back_links). Where a disc touches another
+    or a grain, the links between a node of its own and the neighbour's solid carry no fluid,
+    and without them a uniform density 1 + e would pull the disc towards the neighbour (-0.0100
+    for a D = 8 disc at e = 0.01). Each hidden link gets the push 2 w_i (rho - 1) c_o of the
+    density rho at its midpoint, fitted to the disc's own links (first_harmonic_fit; and to the
+    neighbour's, averaged, where the neighbour is a disc or grain: one density per link, so the
+    pair's pushes are equal and opposite and fluid and discs together conserve momentum). A
+    uniform or linear density then pushes a touching disc as an isolated one.
+    """
 
     def __init__(self, geometry, kind: CouplingKind):
         self.geometry = geometry
         self.particles = geometry.particles
         self.measured = geometry.measured
         self.serial = geometry.serial
+        self.domain = geometry.domain
         self.solid_share = kind is CouplingKind.BOUNCE_BACK and geometry.fluid.with_force
+        self.hidden_links = kind is CouplingKind.BOUNCE_BACK
+        self.with_pressure_jump = geometry.fluid.with_pressure_jump
+        radii = geometry.particles.props.radius_np()
+        # the solid nodes of every disc present at build lie within floor(centre) -+ half
+        self.half = int(math.ceil(float(radii.max(initial=1.0)))) + 1
 
     @ti.func
     def request_moments(self, s: ti.template(), value: ti.u8):
         pass
 
     @ti.func
+    def link_density(self, s: ti.template(), p: int, point: tm.vec2):
+        """The density at ``point`` (stored coordinates) fitted to disc p's links, as stored there
+        (out of p's frame, FluidModel.bounce_back_links: a node seen across a pressure-drop face
+        carries the jump)."""
+        offset = self.domain.min_image(point - self.particles.state.pos[p])
+        fit = s.link_fit[p]
+        rho = fit[0] + (fit[1] * offset[0] + fit[2] * offset[1]) / self.particles.props.radius[p]
+        return rho - self.frame_jump(s, p, point, offset)
+
+    @ti.func
+    def frame_jump(self, s: ti.template(), p: int, point: tm.vec2, offset: tm.vec2) -> float:
+        """The density jump between a point's stored place and where disc p sees it."""
+        jump = 0.0
+        if ti.static(self.with_pressure_jump):
+            periods = int(ti.floor((self.particles.state.pos[p][0] + offset[0] - point[0])
+                                   / ti.static(float(self.domain.nx)) + 0.5))
+            jump = self.domain.density_jump(periods, s.delta_rho[None])
+        return jump
+
+    @ti.func
+    def hidden_link_push(self, s: ti.template(), p: int):
+        """Force and torque on disc p of the links from its solid nodes to a neighbour's."""
+        force = tm.vec2(0.0)
+        torque = 0.0
+        centre = self.particles.state.pos[p]
+        half = ti.static(self.half)
+        for a, b in ti.ndrange(2 * half + 1, 2 * half + 1):
+            sx, sy, inside, _ = self.domain.wrap_node(int(ti.floor(centre[0])) - half + a,
+                                                      int(ti.floor(centre[1])) - half + b)
+            if inside and s.owner[sx, sy] == p and s.node_type[sx, sy] == NodeType.SOLID:
+                for i in ti.static(range(1, Q)):
+                    x, y, neighbour_inside, _ = self.domain.wrap_node(sx + CX[i], sy + CY[i])
+                    if neighbour_inside and s.node_type[x, y] == NodeType.SOLID and s.owner[x, y] != p:
+                        c_o = tm.vec2(-CX[i], -CY[i])
+                        midpoint = tm.vec2(sx + 0.5 * CX[i], sy + 0.5 * CY[i])
+                        rho = self.link_density(s, p, midpoint)
+                        q = s.owner[x, y]
+                        if q >= 0:
+                            rho = 0.5 * (rho + self.link_density(s, q, midpoint))
+                        offset = self.domain.min_image(midpoint - centre)
+                        rho += self.frame_jump(s, p, midpoint, offset)
+                        push = 2.0 * WEIGHTS[i] * (rho - 1.0) * c_o
+                        force += push
+                        torque += offset[0] * push[1] - offset[1] * push[0]
+        return force, torque
+
+    @ti.func
     def apply(self, s: ti.template()):
         fluid = self.geometry.fluid
+        if ti.static(self.hidden_links):
+            ti.loop_config(serialize=self.serial)
+            for p in range(s.link_fit.shape[0]):
+                s.link_fit[p] = first_harmonic_fit(s.link_fit_matrix[p], s.link_fit_moments[p])
         ti.loop_config(serialize=self.serial)
         for m in range(self.measured.count[None]):
             p = self.measured.ids[m]
             force = s.link_force[p] + s.exchange[p]
+            torque = s.link_torque[p]
             if ti.static(self.solid_share):
                 force += tm.vec2(fluid.force) * s.solid_nodes[p]
+            if ti.static(self.hidden_links):
+                push, twist = self.hidden_link_push(s, p)
+                force += push
+                torque += twist
             self.particles.state.f_hydro[p] = force
-            self.particles.state.t_hydro[p] = s.link_torque[p]
+            self.particles.state.t_hydro[p] = torque
 
 
 def make_force_scheme(geometry, config, kind: CouplingKind = CouplingKind.INAMURO):

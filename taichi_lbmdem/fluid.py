@@ -307,7 +307,11 @@ class FluidState:
     - body_nodes, body_mass, closure_mass, closure_body: per wall body its wall nodes and its
       closure mass this step, per special-loop entry the mass it created and its body;
     - link_force, link_torque, exchange, solid_nodes: per disc the force and torque of its links
-      or PSM cells, the momentum its uncovered nodes took, and its solid nodes.
+      or PSM cells, the momentum its uncovered nodes took, and its solid nodes;
+    - link_fit_matrix, link_fit_moments, link_fit: per disc the sums of h h^T and rho h over its
+      links (bounce-back; h = (1, n), n the link's fluid node over R, where rho is read), and the
+      coefficients fitted from them, the density on the links a touching neighbour hides
+      (coupling.LinkForces).
     """
 
     checkpoint_skip = ("f",)  # checkpoints hold the physical populations (checkpoint.py)
@@ -358,6 +362,10 @@ class FluidState:
         self.link_torque = ti.field(float, shape=discs)
         self.exchange = ti.Vector.field(2, float, shape=discs)
         self.solid_nodes = ti.field(ti.i32, shape=discs)
+        # bounce-back: per disc the least-squares sums of its links' densities over h = (1, n)
+        self.link_fit_matrix = ti.Matrix.field(3, 3, float, shape=discs)
+        self.link_fit_moments = ti.Vector.field(3, float, shape=discs)
+        self.link_fit = ti.Vector.field(3, float, shape=discs)
         self.parity = 0
         self.steps_done = 0
 
@@ -1064,16 +1072,20 @@ class FluidModel:
                         g[i] = bfl_population(q, g_here[o], out_behind, g_here[i], moving, behind_ok, at_wall)
                         unknown[i] = 0.0
                         pressure_frame = 0.0
+                        density_frame = 0.0
                         if ti.static(self.with_pressure_jump):
                             # node x as the disc sees it, k periods from where it is stored: its
                             # density offset by the periodic pressure drop's jump (else the links
                             # beyond the face push a disc straddling it back by dp per unit chord)
                             periods_from_disc = int(ti.floor((self.discs.state.pos[p][0] + offset[0] - x)
                                                              / ti.static(float(self.nx)) + 0.5))
-                            pressure_frame = 2.0 * WEIGHTS[i] * self.domain.density_jump(periods_from_disc,
-                                                                                          s.delta_rho[None])
+                            density_frame = self.domain.density_jump(periods_from_disc, s.delta_rho[None])
+                            pressure_frame = 2.0 * WEIGHTS[i] * density_frame
                         exchange = (g_here[o] + g[i] + pressure_frame) * c_o
                         ti.atomic_add(s.link_force[p], exchange)
+                        harmonics = tm.vec3(1.0, offset / self.discs.props.radius[p])
+                        ti.atomic_add(s.link_fit_matrix[p], harmonics.outer_product(harmonics))
+                        ti.atomic_add(s.link_fit_moments[p], (rho_here + density_frame) * harmonics)
                         ti.atomic_add(s.link_torque[p], cross2(offset + q * c_o, exchange))
         return g, unknown
 
@@ -1242,6 +1254,8 @@ class FluidModel:
         for p in range(s.link_force.shape[0]):
             s.link_force[p] = tm.vec2(0.0)
             s.link_torque[p] = 0.0
+            s.link_fit_matrix[p] = tm.mat3(0.0)
+            s.link_fit_moments[p] = tm.vec3(0.0)
 
     # ------------------------------------------------------------------ moments
     @ti.kernel

@@ -273,11 +273,25 @@ def colliding_discs_scene(n: int = 48, tau: float = 0.8, seed: int = 3, **partic
     return scene
 
 
+def touching_discs_scene(n: int = 48, tau: float = 0.8, seed: int = 5, **particle_options) -> Scene:
+    """Three discs pushed together into a touching cluster (each surface within a node of another:
+    links between their solid nodes hidden from the fluid) in a wall-free doubly periodic box
+    whose fluid starts with a random velocity field (|u| ~ 0.01). No body force: the fluid and
+    the discs together conserve mass and momentum."""
+    rng = np.random.default_rng(seed)
+    scene = Scene("touching_discs", n, n, tau)
+    scene.set_initial(1.0, 0.01 * rng.standard_normal((n, n, 2)))
+    scene.add_particles([15.3, 24.9, 20.2], [20.4, 20.6, 28.7], [10.0, 9.0, 8.0], [1.5, 2.0, 1.2],
+                        vx=[0.004, -0.004, 0.0], vy=[0.002, 0.002, -0.004], **particle_options)
+    return scene
+
+
 #: uniform_pressure_contact_scene's pairs: (gap [nodes], the left body a fixed grain)
 UNIFORM_PRESSURE_PAIRS = ((0.0, True), (0.3, True), (2.0, True), (0.0, False))
 
 
-def uniform_pressure_contact_scene(density: float = 1.01, tau: float = 0.8, **particle_options) -> Scene:
+def uniform_pressure_contact_scene(density: float = 1.01, tau: float = 0.8, gradient: float = 0.0,
+                                   **particle_options) -> Scene:
     """Four pairs of D = 8 bodies side by side in a wall-free periodic 96 x 64 box of fluid at rest
     at a uniform density (pressure density / 3), no gravity (UNIFORM_PRESSURE_PAIRS): a mobile
     disc (rho_s = 2, at rest) at contact with a fixed grain on its left, 0.3 nodes from one (no
@@ -285,7 +299,7 @@ def uniform_pressure_contact_scene(density: float = 1.01, tau: float = 0.8, **pa
     pressure pushes no closed body, so the exact hydrodynamic force on every disc is zero: the
     reference pressure (density 1) must not matter, touching or not. Discs 2k, 2k + 1 are pair k."""
     scene = Scene("uniform_pressure_contact", 96, 64, tau)
-    scene.set_initial(density, None)
+    scene.set_initial(density + gradient * (np.arange(64) - 32.0)[None, :], None)
     x, y, fixed = [], [], []
     for k, (gap, with_grain) in enumerate(UNIFORM_PRESSURE_PAIRS):
         left, bottom = 8.3 + 48.0 * (k % 2), 16.2 + 32.0 * (k // 2)

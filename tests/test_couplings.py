@@ -295,29 +295,28 @@ def test_a_held_cavity_at_the_size_threshold_stays_covered_under_bounce_back():
 
 # ------------------------------------------------------------------------------ invariants
 _REFERENCE_PRESSURE_AT_CONTACTS = pytest.mark.xfail(
-    strict=True, reason="the reference pressure (density 1) acts on the part of a disc's surface hidden in a "
-                        "touching neighbour (README, 'A uniform pressure at a contact'): open defect")
+    strict=True, reason="Inamuro: the stress circle reads a touching neighbour's SOLID nodes, which store the "
+                        "reference (or covered) density (README, 'A uniform pressure at a contact'): open defect")
 
 
 @pytest.mark.parametrize("coupling", [
     pytest.param("inamuro", marks=_REFERENCE_PRESSURE_AT_CONTACTS),
     pytest.param("inamuro_exact", marks=[pytest.mark.slow, _REFERENCE_PRESSURE_AT_CONTACTS]),
     pytest.param("psm", marks=pytest.mark.slow),
-    pytest.param("bounce_back", marks=[pytest.mark.slow, _REFERENCE_PRESSURE_AT_CONTACTS])])
+    pytest.param("bounce_back", marks=pytest.mark.slow)])
 def test_a_uniform_pressure_pushes_no_disc_touching_a_grain_or_a_disc(coupling):
     """Reference: a uniform pressure exerts no net force on a closed body (the divergence theorem),
     touching another or not. Discs at rest in fluid at rest at density 1.01 (validation.
     uniform_pressure_contact_scene): at contact with a fixed grain, 0.3 from one (no fluid node
     between) and 2 from one, and at contact with a second mobile disc; after 1 and 20 more steps
-    every disc's hydrodynamic force is below 1e-12 (fp64 nodes; 1e-6 with f32). PSM passes (its
-    solid term reads only the node's own populations). The others do not: towards the grain,
-    -0.0041 (Inamuro, the exact-surface wall: the stress circle's points inside the neighbour
-    read its SOLID nodes' stored reference density) and -0.0100 (bounce-back: the links hidden
-    between the two surfaces carry no pressure, and the exchange leaves out the reference's
-    share) at contact; -0.0021 and -0.0089 at a gap of 0.3. A strict xfail for each: the test
-    flags the fix. A trial fix of the stress integral (SOLID nodes left out of the stencils, the
-    circle's mean pressure on points inside the neighbour) passed it but made settled sediment
-    beds restless (seed 3 diverged at step 40,400), so it was not kept."""
+    every disc's hydrodynamic force is below 1e-12 (fp64 nodes; 1e-6 with f32). Measured:
+    bounce-back below 1e-15 (the links hidden between the two surfaces get the density fitted to
+    the disc's links, LinkForces; without that, -0.0100 towards the grain at contact and -0.0089
+    at 0.3); PSM exact (its solid term reads only the node's own populations). Inamuro fails
+    (both wall targets; a strict xfail, so that the test flags a fix): -0.0041 towards the grain
+    at contact, -0.0021 at 0.3, the stress circle's points inside the grain reading its stored
+    reference density. Closures of the stress integral that pass it (README, 'A uniform
+    pressure at a contact') made settled sediment beds restless and were not kept."""
     tol = 1e-12 if node_fp() == 64 else 1e-6
     with Simulation(validation.uniform_pressure_contact_scene(coupling=coupling)) as sim:
         for steps in (1, 20):
@@ -329,17 +328,54 @@ def test_a_uniform_pressure_pushes_no_disc_touching_a_grain_or_a_disc(coupling):
                                                   f"force {pair.tolist()} after {sim.step_count} steps")
 
 
+@pytest.mark.parametrize("coupling", [pytest.param("inamuro", marks=_REFERENCE_PRESSURE_AT_CONTACTS),
+                                      pytest.param("psm", marks=pytest.mark.slow), "bounce_back"])
+def test_a_linear_pressure_pushes_a_touching_disc_as_it_pushes_an_isolated_one(coupling):
+    """Reference: the force of a pressure field on a body is the integral over its surface, which
+    a touching neighbour does not change (the contact is a point). The uniform-pressure scene
+    with a linear density 1.01 + 1e-4 (y - 32) at rest: after one step, the force on each disc
+    touching a grain, 0.3 from one, or touching a disc equals that on the disc 2 from a grain
+    (which hides none of its surface) to 3 % of it. The step is a transient (the walls reflect
+    the field's first sound), which a grain 0.3 away changes a little. Measured in fp64, largest
+    error: bounce-back 2.5 % (0.3 from the grain; 1.0 % touching it), whose hidden links get the
+    density fitted to the links (LinkForces; without them 400 % of the force, across the
+    gradient, towards the grain); PSM 0.2 %. Inamuro fails (a strict xfail): 130 %, the stress
+    circle's points inside the grain reading its stored reference density (a trial closure
+    that read SOLID stencil nodes as fluid at rest at a fitted first-harmonic pressure passed at
+    1.1 %, but made sediment beds restless: README)."""
+    with Simulation(validation.uniform_pressure_contact_scene(coupling=coupling, gradient=1e-4)) as sim:
+        sim.advance(1)
+        force = sim.particles.state.f_hydro.to_numpy()
+    isolated = force[5]
+    for disc, where in ((1, "touching a grain"), (3, "0.3 from a grain"), (6, "touching a disc"),
+                        (7, "touching a disc")):
+        error = np.linalg.norm(force[disc] - isolated) / np.linalg.norm(isolated)
+        assert error < 0.03, f"{coupling}, disc {where}: force {force[disc].tolist()} against {isolated.tolist()}"
+
+
+# the scenes of the conservation test, and how much momentum their discs must exchange
+_CONSERVING_SCENES = {"colliding": (validation.colliding_discs_scene, 0.3),
+                      "touching": (validation.touching_discs_scene, 0.05)}
+
+
+@pytest.mark.parametrize("scene", ["colliding", "touching"])
 @pytest.mark.parametrize("coupling", [pytest.param("bounce_back", marks=pytest.mark.slow), "psm"])
-def test_fluid_and_discs_conserve_momentum_and_mass_together(coupling):
-    """Reference: exact conservation. Three discs (one pair colliding) in a wall-free periodic box
-    with a random initial flow, 1000 steps: the momentum the fluid loses on the links (bounce-
-    back: the exchange on each link, the held fluid of covered nodes handed over when the node
-    is uncovered; PSM: the solid collision term) is what the discs gain, and the contacts act in
-    pairs. Measured in fp64: max |P(t) - P(0)| = 1.3e-13 (bounce-back), 7.5e-14 (PSM) with
-    |P(0)| = 1.9, the discs' share changing by ~1; fluid mass exact (0.0). Tolerance 1e-11
-    (fp64 nodes), 1e-4 with f32 nodes. The Inamuro coupling is not conservative in this sense
-    (its force is a stress integral on a circle outside the disc): |dP| = 0.23 in the same run."""
-    sim = Simulation(validation.colliding_discs_scene(coupling=coupling))
+def test_fluid_and_discs_conserve_momentum_and_mass_together(coupling, scene):
+    """Reference: exact conservation. Three discs in a wall-free periodic box with a random
+    initial flow, 1000 steps: one pair colliding (validation.colliding_discs_scene), or a
+    touching cluster (touching_discs_scene: links between the discs' solid nodes hidden from the
+    fluid at every step). The momentum the fluid loses on the links (bounce-back: the exchange
+    on each link, the held fluid of covered nodes handed over when the node is uncovered; PSM:
+    the solid collision term) is what the discs gain, and the contacts and bounce-back's hidden
+    links (one fitted density per link, LinkForces) act in pairs. Measured in fp64: max
+    |P(t) - P(0)| = 8.8e-14 (bounce-back) and 7.0e-14 (PSM), |P(0)| = 1.9 and the discs' share
+    changing by 0.84 (colliding); 6.9e-14 and 6.2e-14, the discs' share changing by 0.10 and 0.13
+    (touching; each disc's own fitted density on the hidden links instead of the pair's one:
+    7.7e-2); fluid mass exact (0.0). Tolerance 1e-11 (fp64 nodes), 1e-4 with f32 nodes. The
+    Inamuro coupling is not conservative in this sense (its force is a stress integral on a
+    circle outside the disc): |dP| = 0.23 in the colliding run."""
+    make_scene, exchanged = _CONSERVING_SCENES[scene]
+    sim = Simulation(make_scene(coupling=coupling))
     p_discs0 = sim.particles.momentum()[0]
     p0 = sim.fluid_momentum() + p_discs0
     m0 = sim.mass()
@@ -348,9 +384,9 @@ def test_fluid_and_discs_conserve_momentum_and_mass_together(coupling):
         sim.advance(25)
         p = sim.fluid_momentum() + sim.particles.momentum()[0]
         worst = max(worst, float(np.abs(p - p0).max()))
-    assert np.abs(sim.particles.momentum()[0] - p_discs0).max() > 0.3, "the discs must exchange momentum"
+    assert np.abs(sim.particles.momentum()[0] - p_discs0).max() > exchanged, "the discs must exchange momentum"
     tol = 1e-11 if node_fp() == 64 else 1e-4
-    assert worst < tol, f"{coupling}: max momentum drift {worst:.3g}"
+    assert worst < tol, f"{coupling}, {scene}: max momentum drift {worst:.3g}"
     assert abs(sim.mass() / m0 - 1) < (1e-13 if node_fp() == 64 else 1e-6)
 
 
