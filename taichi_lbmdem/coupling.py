@@ -769,18 +769,20 @@ class LinkForces:
             sx, sy, inside, _ = self.domain.wrap_node(int(ti.floor(centre[0])) - half + a,
                                                       int(ti.floor(centre[1])) - half + b)
             if inside and s.owner[sx, sy] == p and s.node_type[sx, sy] == NodeType.SOLID:
-                for i in ti.static(range(1, Q)):
-                    x, y, neighbour_inside, _ = self.domain.wrap_node(sx + CX[i], sy + CY[i])
+                # a loop, not unrolled: the optimised compile of the fused step grows with each copy
+                for i in range(1, Q):
+                    cx, cy = ti.Vector(CX)[i], ti.Vector(CY)[i]
+                    x, y, neighbour_inside, _ = self.domain.wrap_node(sx + cx, sy + cy)
                     if neighbour_inside and s.node_type[x, y] == NodeType.SOLID and s.owner[x, y] != p:
-                        c_o = tm.vec2(-CX[i], -CY[i])
-                        midpoint = tm.vec2(sx + 0.5 * CX[i], sy + 0.5 * CY[i])
+                        c_o = tm.vec2(-cx, -cy)
+                        midpoint = tm.vec2(sx + 0.5 * cx, sy + 0.5 * cy)
                         rho = self.link_density(s, p, midpoint)
                         q = s.owner[x, y]
                         if q >= 0:
                             rho = 0.5 * (rho + self.link_density(s, q, midpoint))
                         offset = self.domain.min_image(midpoint - centre)
                         rho += self.frame_jump(s, p, midpoint, offset)
-                        push = 2.0 * WEIGHTS[i] * (rho - 1.0) * c_o
+                        push = 2.0 * ti.Vector(WEIGHTS)[i] * (rho - 1.0) * c_o
                         force += push
                         torque += offset[0] * push[1] - offset[1] * push[0]
         return force, torque
