@@ -67,8 +67,8 @@ from .solid_links import cell_overlap
 # R alone the no-slip surface sits about half a node inside the disc (README, "Discs").
 WALL_LAYER_OFFSET = 0.5
 
-#: Bounce-back: the largest sealed cavity (fluid nodes cut off from the rest of the fluid by
-#: touching discs and grains) that is covered and holds its fluid (Coupling.cover_pockets).
+#: The largest sealed cavity (fluid nodes cut off from the rest of the fluid by touching discs
+#: and grains) that is covered and holds its fluid (Coupling.cover_pockets; bounce-back, Inamuro).
 POCKET_NODES = 4
 #: ... and the largest that stays covered once held: a held cavity opens only when it joins more
 #: fluid than this (the hysteresis that keeps a cavity at the threshold from opening and closing).
@@ -179,6 +179,8 @@ class Coupling:
         self.half_cover = int(math.ceil(float(radii.max()) + reach))
         # bounce-back lists the fluid nodes one node outside its solid ones
         self.half_list = self.half_cover + (1 if self.kind is CouplingKind.BOUNCE_BACK else 0)
+        # the covered nodes' 8-neighbours, where a sealed cavity's nodes lie (cover_pockets)
+        self.half_reach = self.half_cover + 1
         self.half_box = self.half_list + 1
         self.domain = fluid.domain
         self.nx, self.ny = fluid.nx, fluid.ny
@@ -282,12 +284,12 @@ class Coupling:
                 x, y, valid = self.box_node(p, a, b, self.half_cover)
                 if valid:
                     self.cover_if_inside(s, p, x, y)
-        if ti.static(self.links):
+        if ti.static(not self.cells):
             self.cover_pockets(s)
 
     @ti.func
     def cover_pockets(self, s: ti.template()):
-        """Bounce-back: a sealed cavity of up to POCKET_NODES fluid nodes between discs that touch
+        """Bounce-back and Inamuro: a sealed cavity of up to POCKET_NODES fluid nodes between discs that touch
         (or a disc and a grain), narrower than the lattice resolves, exchanges no population with
         the fluid: every population it has comes back from a wall or from its own nodes. Its nodes are
         covered by a disc they touch (the first to claim them; in parallel, the largest index)
@@ -310,13 +312,21 @@ class Coupling:
         one step with the held fluid's density (drained to 0.11 when the cavity was first sealed),
         pulling a disc with a link force of 0.86 (26 times its buoyant weight) that moved the discs
         back over it; the cycle repeated every 12 steps with the disc at up to 6.7e-3 and ended in
-        a negative density at step 50,250."""
+        a negative density at step 50,250.
+
+        Inamuro (wall layers to R + 1/2): a node left uncovered between three touching discs
+        opens as a cavity walled in by their wall nodes, whose closures have no fluid to read;
+        each opening took mass out of the held fluid around it (its 3 x 3 cluster at 0.994-0.996
+        after 200 openings at rest, tests/test_couplings.py), and in a packed sediment bed whose
+        discs jitter a cluster drained to 0.1, each opening kicking its three discs with about 60
+        times a disc's buoyant weight until a negative density (README, "A uniform pressure at
+        a contact"). Such a cavity is covered and held as under bounce-back."""
         for _sweep in ti.static(range(2)):
-            side = ti.static(2 * self.half_list + 1)
+            side = ti.static(2 * self.half_reach + 1)
             ti.loop_config(serialize=self.serial)
             for m, a, b in ti.ndrange(self.mobile.count[None], side, side):
                 p = self.mobile.ids[m]
-                x, y, valid = self.box_node(p, a, b, self.half_list)
+                x, y, valid = self.box_node(p, a, b, self.half_reach)
                 if valid and self.fluid.static_type_field[x, y] == NodeType.FLUID and s.node_type[x, y] != NodeType.SOLID:
                     touches = False
                     for i in ti.static(range(1, Q)):
@@ -383,12 +393,12 @@ class Coupling:
     @ti.func
     def list_wall_layers(self, s: ti.template()):
         """Inamuro: the covered nodes with an uncovered 8-neighbour become BOUNDARY, listed; the
-        rest hold their fluid."""
-        cover = ti.static(2 * self.half_cover + 1)
+        rest (and the sealed cavities cover_pockets covered) hold their fluid."""
+        side = ti.static(2 * self.half_reach + 1)
         ti.loop_config(serialize=self.serial)
-        for m, a, b in ti.ndrange(self.mobile.count[None], cover, cover):
+        for m, a, b in ti.ndrange(self.mobile.count[None], side, side):
             p = self.mobile.ids[m]
-            x, y, valid = self.box_node(p, a, b, self.half_cover)
+            x, y, valid = self.box_node(p, a, b, self.half_reach)
             if valid and s.owner[x, y] == p and s.node_type[x, y] == NodeType.SOLID:
                 exposed = False
                 for i in ti.static(range(1, Q)):
@@ -612,6 +622,7 @@ class SurfaceStress:
         # the bilinear stencils of the circle R + delta lie within floor(centre) -+ stencil_half_width
         self.stencil_half_width = int(math.ceil(float(measured_radii.max(initial=0.0)) + config.offset)) + 1
         self.lanes = geometry.fluid.lanes
+        self.domain = geometry.domain
 
     @ti.func
     def request_moments(self, s: ti.template(), value: ti.u8):
@@ -627,11 +638,16 @@ class SurfaceStress:
             self.geometry.fluid.request_moments(s, x, y, value)
 
     @ti.func
-    def sample(self, s: ti.template(), point: tm.vec2):
-        """Bilinear interpolation of rho, rho u and Pi (linear in f_i, so the same as interpolating f_i).
+    def sample(self, s: ti.template(), point: tm.vec2, p: int):
+        """Bilinear interpolation of rho, rho u and Pi (linear in f_i, so the same as interpolating f_i)
+        on disc p's circle, and the stencil's weight on SOLID nodes.
 
         A stencil node across a periodic face that carries a pressure drop is read as the node
-        one period away, as streaming reads it: density + jump, Pi + jump I/3, same momentum."""
+        one period away, as streaming reads it: density + jump, Pi + jump I/3, same momentum.
+        A SOLID node (a touching neighbour's, a grain's or a wall's interior: the disc's own lies
+        below the stencil, SurfaceStressConfig.offset) holds no fluid of the point's. With p < 0 it
+        is read as stored; with p >= 0 as fluid at rest at the contact density
+        (SurfaceStress.contact_density)."""
         x0 = int(ti.floor(point[0]))
         y0 = int(ti.floor(point[1]))
         tx = point[0] - x0
@@ -639,18 +655,78 @@ class SurfaceStress:
         rho = 0.0
         j = tm.vec2(0.0)
         p2 = tm.vec3(0.0)
+        hidden = 0.0
         for corner in ti.static(range(4)):
             ox, oy = corner % 2, corner // 2
             w = (tx if ox else 1.0 - tx) * (ty if oy else 1.0 - ty)
             x, y, _, periods = self.geometry.domain.wrap_node(x0 + ox, y0 + oy)
             x = ti.min(ti.max(x, 0), self.nx - 1)
             y = ti.min(ti.max(y, 0), self.ny - 1)
-            r = 1.0 + s.drho[x, y]
-            jump = self.geometry.domain.density_jump(periods, s.delta_rho[None])
-            rho += w * (r + jump)
-            j += w * r * s.velocity[x, y]
-            p2 += w * (s.pi[x, y] + tm.vec3(jump / 3.0, 0.0, jump / 3.0))
-        return rho, j, p2
+            solid = s.node_type[x, y] == NodeType.SOLID
+            if solid:
+                hidden += w
+            if solid and p >= 0:
+                r = self.contact_density(s, p, s.owner[x, y], tm.vec2(x0 + ox, y0 + oy))
+                rho += w * r
+                p2 += w * tm.vec3(r / 3.0, 0.0, r / 3.0)
+            else:
+                r = 1.0 + s.drho[x, y]
+                jump = self.geometry.domain.density_jump(periods, s.delta_rho[None])
+                rho += w * (r + jump)
+                j += w * r * s.velocity[x, y]
+                p2 += w * (s.pi[x, y] + tm.vec3(jump / 3.0, 0.0, jump / 3.0))
+        return rho, j, p2, hidden
+
+    @ti.func
+    def fitted_density(self, s: ti.template(), p: int, offset: tm.vec2) -> float:
+        """Disc p's fitted density (FluidState.link_fit) at ``offset`` from its centre, in its frame."""
+        fit = s.link_fit[p]
+        return fit[0] + (fit[1] * offset[0] + fit[2] * offset[1]) / (self.particles.props.radius[p] + ti.static(self.config.offset))
+
+    @ti.func
+    def contact_density(self, s: ti.template(), p: int, q: int, corner: tm.vec2) -> float:
+        """The density read at a SOLID node of body q (a disc, a grain, or -1: a wall) in disc
+        p's stencil, at ``corner`` (p's frame): the average of p's and q's fitted densities there,
+        either where only one has a fit, the reference where neither has (a disc buried all
+        round). Both discs of a touching pair read one density at each place, so the hidden arcs'
+        pressures push them apart as a pair, not as two unrelated forces."""
+        total = 0.0
+        count = 0
+        if s.link_fit[p][0] > 0.0:
+            total += self.fitted_density(s, p, self.domain.min_image(corner - self.particles.state.pos[p]))
+            count += 1
+        if q >= 0 and q != p:
+            if s.link_fit[q][0] > 0.0:  # a disc whose force is measured (grains have none)
+                offset = self.domain.min_image(corner - self.particles.state.pos[q])
+                periods = int(ti.round((corner[0] - offset[0] - self.particles.state.pos[q][0]) / ti.static(float(self.nx))))
+                total += self.fitted_density(s, q, offset) + self.domain.density_jump(periods, s.delta_rho[None])
+                count += 1
+        density = 1.0
+        if count > 0:
+            density = total / count
+        return density
+
+    @ti.func
+    def fit_densities(self, s: ti.template()):
+        """Each measured disc's first-harmonic density fit (first_harmonic_fit) over the points
+        of its circle whose stencils hold fluid only, into FluidState.link_fit; (0, 0, 0) where
+        no point does."""
+        n_points = ti.static(self.config.points)
+        ti.loop_config(serialize=self.serial)
+        for m in range(self.measured.count[None]):
+            p = self.measured.ids[m]
+            radius = self.particles.props.radius[p] + ti.static(self.config.offset)
+            centre = self.particles.state.pos[p]
+            normal_matrix = tm.mat3(0.0)
+            moments = tm.vec3(0.0)
+            for k in range(n_points):
+                n = self.normals[k]
+                rho, _j, _p2, hidden = self.sample(s, centre + radius * n, -1)
+                if hidden == 0.0:
+                    harmonics = tm.vec3(1.0, n[0], n[1])
+                    normal_matrix += harmonics.outer_product(harmonics)
+                    moments += rho * harmonics
+            s.link_fit[p] = first_harmonic_fit(normal_matrix, moments)
 
     @ti.func
     def apply(self, s: ti.template()):
@@ -666,7 +742,20 @@ class SurfaceStress:
         circle. A uniform G on an annulus centred on the disc exerts no torque. J is the
         momentum of the nodes the disc covered this step minus that given to the nodes it
         uncovered (Coupling.transitions).
+
+        Touching bodies. A stencil node inside a touching neighbour (a disc, a grain, a wall) is
+        SOLID and holds no fluid of the point's. Read as stored (a grain's reference density 1,
+        a disc's density when covered), it put that pressure on the arc the neighbour hides, and
+        in fluid at rest at a uniform density 1 + e a disc touching a grain felt about 0.4 e
+        towards it. It is read as fluid at rest at the contact density (contact_density): each
+        disc's first-harmonic fit of the densities on its circle's fluid-only points
+        (fit_densities), averaged over the pair. A uniform or linear pressure then pushes a
+        touching disc as an isolated one, isolated discs are unchanged bit for bit, and the two
+        discs of a pair read one density at each hidden place, so the hidden arcs push them
+        apart as a pair: each disc's own fit instead (unpaired) added forces of up to 2 buoyant
+        weights per disc that summed over a sediment bed to up to 5, and the bed kept slipping.
         """
+        self.fit_densities(s)
         n_points = ti.static(self.config.points)
         ti.loop_config(serialize=self.serial)
         for m in range(self.measured.count[None]):
@@ -681,7 +770,7 @@ class SurfaceStress:
             torque = 0.0
             for k in range(n_points):
                 n = self.normals[k]
-                rho, j, p2 = self.sample(s, centre + radius * n)
+                rho, j, p2, _ = self.sample(s, centre + radius * n, p)
                 u = j / rho
                 # S = sum_i f_i (c_i - u)(c_i - u) = Pi - rho u u
                 sxx = p2[0] - rho * u[0] * u[0]

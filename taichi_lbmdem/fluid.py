@@ -311,7 +311,8 @@ class FluidState:
     - link_fit_matrix, link_fit_moments, link_fit: per disc the sums of h h^T and rho h over its
       links (bounce-back; h = (1, n), n the link's fluid node over R, where rho is read), and the
       coefficients fitted from them, the density on the links a touching neighbour hides
-      (coupling.LinkForces).
+      (coupling.LinkForces); Inamuro: link_fit is each measured disc's fit of the densities on
+      its stress circle, read where a touching neighbour hides the circle (coupling.SurfaceStress).
     """
 
     checkpoint_skip = ("f",)  # checkpoints hold the physical populations (checkpoint.py)

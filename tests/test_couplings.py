@@ -235,6 +235,42 @@ def test_sealed_two_node_cavity_keeps_its_fluid_under_bounce_back():
     assert abs(sim.mass() / m0 - 1) < (1e-13 if node_fp() == 64 else 1e-6)
 
 
+def test_a_one_node_cavity_between_three_inamuro_discs_stays_covered_and_keeps_its_fluid():
+    """Reference: mass conservation of a sealed cavity, as above. Three held discs (D = 10,
+    rho_s = 1e6) pinned at rest in fluid at rest in a periodic 40^2 box, 10.0 apart (the right one
+    0.03 further); the right one moves by -0.06 and back at every step, so that node (26, 18)
+    between the three is covered by none of them at one position: a cavity of one node walled in
+    by the three discs' wall layers. Before Coupling.cover_pockets served Inamuro too it opened at
+    every other step, and the held fluid around it lost mass to the discs' closure-mass balance:
+    its 3 x 3 cluster at 0.9942-0.9959 after 400 steps here. In the sediment box a packed bed whose discs
+    jitter (under a trial closure of the stress integral, README) drained such a cluster to 0.1,
+    and each opening kicked its three discs with 60 times a disc's buoyant weight, until a
+    negative density. Now the node stays covered and holds its fluid: density 1 to 1e-9 (fp64
+    nodes) or 1e-5 (f32), the fluid mass exact as elsewhere."""
+    x = [20.73, 30.73, 25.73]
+    y = [15.19, 15.19, 15.19 + 8.661]
+    scene = Scene("flicker", 40, 40, 0.8)
+    scene.add_particles([x[0], x[1] + 0.03, x[2]], y, [10.0] * 3, [1e6] * 3, coupling="inamuro")
+    sim = Simulation(scene)
+    m0 = sim.mass()
+    opened = 0
+    for step in range(400):
+        shift = -0.03 if step % 2 == 0 else 0.03
+        for i in range(3):
+            sim.particles.state.pos[i] = (x[i] + (shift if i == 1 else 0.0), y[i])
+            sim.particles.state.vel[i] = (0.0, 0.0)
+        sim.advance(1)
+        opened += bool(sim.fluid_mask[26, 18])
+    rho = sim.density()
+    cluster = rho[25:28, 17:20]
+    print(f"steps open {opened}; cluster rho {cluster.min():.9f}..{cluster.max():.9f}; "
+          f"mass drift {sim.mass() / m0 - 1:.3g}")
+    assert opened == 0, f"the cavity opened at {opened} of 400 steps"
+    tol = 1e-9 if node_fp() == 64 else 1e-5
+    assert np.abs(cluster - 1.0).max() < tol
+    assert abs(sim.mass() / m0 - 1) < (1e-13 if node_fp() == 64 else 1e-6)
+
+
 def enclosed_regions(solid: np.ndarray, largest: int) -> list[set]:
     """The regions of non-solid nodes (8-connected, as Coupling.sealed_region walks them) with at
     most ``largest`` nodes: a flood fill in NumPy, independent of the coupling's."""
@@ -294,14 +330,9 @@ def test_a_held_cavity_at_the_size_threshold_stays_covered_under_bounce_back():
 
 
 # ------------------------------------------------------------------------------ invariants
-_REFERENCE_PRESSURE_AT_CONTACTS = pytest.mark.xfail(
-    strict=True, reason="Inamuro: the stress circle reads a touching neighbour's SOLID nodes, which store the "
-                        "reference (or covered) density (README, 'A uniform pressure at a contact'): open defect")
-
-
 @pytest.mark.parametrize("coupling", [
-    pytest.param("inamuro", marks=_REFERENCE_PRESSURE_AT_CONTACTS),
-    pytest.param("inamuro_exact", marks=[pytest.mark.slow, _REFERENCE_PRESSURE_AT_CONTACTS]),
+    "inamuro",
+    pytest.param("inamuro_exact", marks=pytest.mark.slow),
     pytest.param("psm", marks=pytest.mark.slow),
     pytest.param("bounce_back", marks=pytest.mark.slow)])
 def test_a_uniform_pressure_pushes_no_disc_touching_a_grain_or_a_disc(coupling):
@@ -312,11 +343,10 @@ def test_a_uniform_pressure_pushes_no_disc_touching_a_grain_or_a_disc(coupling):
     every disc's hydrodynamic force is below 1e-12 (fp64 nodes; 1e-6 with f32). Measured:
     bounce-back below 1e-15 (the links hidden between the two surfaces get the density fitted to
     the disc's links, LinkForces; without that, -0.0100 towards the grain at contact and -0.0089
-    at 0.3); PSM exact (its solid term reads only the node's own populations). Inamuro fails
-    (both wall targets; a strict xfail, so that the test flags a fix): -0.0041 towards the grain
-    at contact, -0.0021 at 0.3, the stress circle's points inside the grain reading its stored
-    reference density. Closures of the stress integral that pass it (README, 'A uniform
-    pressure at a contact') made settled sediment beds restless and were not kept."""
+    at 0.3); PSM exact (its solid term reads only the node's own populations); Inamuro (both
+    wall targets) 6.7e-15: the stress circle's stencil nodes inside the neighbour are read as
+    fluid at rest at the pair's fitted contact density (SurfaceStress.contact_density; reading
+    the density they store, -0.0041 towards the grain at contact and -0.0021 at 0.3)."""
     tol = 1e-12 if node_fp() == 64 else 1e-6
     with Simulation(validation.uniform_pressure_contact_scene(coupling=coupling)) as sim:
         for steps in (1, 20):
@@ -328,7 +358,7 @@ def test_a_uniform_pressure_pushes_no_disc_touching_a_grain_or_a_disc(coupling):
                                                   f"force {pair.tolist()} after {sim.step_count} steps")
 
 
-@pytest.mark.parametrize("coupling", [pytest.param("inamuro", marks=_REFERENCE_PRESSURE_AT_CONTACTS),
+@pytest.mark.parametrize("coupling", ["inamuro", pytest.param("inamuro_exact", marks=pytest.mark.slow),
                                       pytest.param("psm", marks=pytest.mark.slow), "bounce_back"])
 def test_a_linear_pressure_pushes_a_touching_disc_as_it_pushes_an_isolated_one(coupling):
     """Reference: the force of a pressure field on a body is the integral over its surface, which
@@ -339,10 +369,9 @@ def test_a_linear_pressure_pushes_a_touching_disc_as_it_pushes_an_isolated_one(c
     the field's first sound), which a grain 0.3 away changes a little. Measured in fp64, largest
     error: bounce-back 2.5 % (0.3 from the grain; 1.0 % touching it), whose hidden links get the
     density fitted to the links (LinkForces; without them 400 % of the force, across the
-    gradient, towards the grain); PSM 0.2 %. Inamuro fails (a strict xfail): 130 %, the stress
-    circle's points inside the grain reading its stored reference density (a trial closure
-    that read SOLID stencil nodes as fluid at rest at a fitted first-harmonic pressure passed at
-    1.1 %, but made sediment beds restless: README)."""
+    gradient, towards the grain); PSM 0.2 %; Inamuro (both wall targets) 1.5 % (0.3 from the
+    grain; 0.5 % touching it or a disc), the stress circle's nodes inside the neighbour read at
+    the pair's fitted contact density (SurfaceStress; reading their stored density, 130 %)."""
     with Simulation(validation.uniform_pressure_contact_scene(coupling=coupling, gradient=1e-4)) as sim:
         sim.advance(1)
         force = sim.particles.state.f_hydro.to_numpy()

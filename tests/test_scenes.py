@@ -52,7 +52,10 @@ def test_sediment_regression_moments():
     Stored again after the mass-conserving node transitions (covered nodes keep their fluid,
     uncovered ones restart from it; the walls' closure mass is returned; coupling.py), which
     moved mean x by -0.13, mean y by -0.004 and the spreads by +0.07 / -0.14: the fluid no longer
-    loses the mass of the nodes between the discs.
+    loses the mass of the nodes between the discs. Stored again after Inamuro's contact
+    closure and held cavities (coupling.SurfaceStress.contact_density, Coupling.cover_pockets),
+    which moved mean x by +0.003, mean y by -0.008 and the spreads by -0.014 / +0.005: touching
+    discs of the falling block no longer attract each other through the reference pressure.
     The block has fallen ~10 nodes and spread sideways; nothing chaotic has happened yet.
     Tolerance 1e-3 nodes: well above the round-off of a change of summation order, far below
     the effect of any change to the physics (a 1 % change in g moves mean y by ~0.1)."""
@@ -67,4 +70,4 @@ def test_sediment_regression_moments():
     sim.advance(2000)
     pos = sim.particles.state.pos.to_numpy()
     moments = [pos[:, 0].mean(), pos[:, 1].mean(), pos[:, 0].std(), pos[:, 1].std()]
-    np.testing.assert_allclose(moments, [39.824108526, 51.687172171, 19.699166472, 15.984775982], atol=1e-3)
+    np.testing.assert_allclose(moments, [39.827127836, 51.678736782, 19.685519795, 15.989822002], atol=1e-3)
