@@ -297,8 +297,12 @@ def analyse(scale: float) -> dict:
         runs = load_runs(porous)
         model1 = [run for run in runs if run["model"] == "1"]
         model2 = [run for run in runs if run["model"] == "2"]
-        document["porous"], curves = porous_statistics(model1, model2)
-        plot_porous(curves, model1, model2, ROOT / "assets" / f"ensembles_porous{suffix}.png")
+        if len(model1) >= 2 and len(model2) >= 2:
+            document["porous"], curves = porous_statistics(model1, model2)
+            plot_porous(curves, model1, model2, ROOT / "assets" / f"ensembles_porous{suffix}.png")
+        else:  # a sweep still running, or one model's runs all failed
+            print(f"porous: {len(model1)} finished run(s) of model 1 and {len(model2)} of model 2; "
+                  "the statistics need two of each, skipped", file=sys.stderr)
     rows: list[dict] = []
     flatten("", {k: v for k, v in document.items() if k in ("sediment", "porous")}, rows)
     write_table(OUT / f"ensembles{suffix}", rows, document)

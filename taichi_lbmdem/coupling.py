@@ -329,15 +329,19 @@ class Coupling:
                 x, y, valid = self.box_node(p, a, b, self.half_reach)
                 if valid and self.fluid.static_type_field[x, y] == NodeType.FLUID and s.node_type[x, y] != NodeType.SOLID:
                     touches = False
+                    open_neighbours = 0
                     for i in ti.static(range(1, Q)):
                         nx_, ny_, inside, _ = self.domain.wrap_node(x + CX[i], y + CY[i])
-                        if inside and s.node_type[nx_, ny_] == NodeType.SOLID and s.owner[nx_, ny_] == p:
-                            touches = True
+                        if inside and s.node_type[nx_, ny_] == NodeType.SOLID:
+                            if s.owner[nx_, ny_] == p:
+                                touches = True
+                        elif inside:
+                            open_neighbours += 1
                     sealed = False
                     if touches:
                         if s.seen[x, y] == s.surface_tick[None] and s.prev_type[x, y] == NodeType.SOLID:
                             sealed = self.sealed_region(s, x, y, POCKET_KEEP_NODES)
-                        else:
+                        elif open_neighbours < POCKET_NODES:  # else its region has more: no flood fill
                             sealed = self.sealed_region(s, x, y, POCKET_NODES)
                     if sealed and touches:
                         ti.atomic_max(s.owner[x, y], p)
