@@ -711,6 +711,11 @@ class SurfaceStress:
         return density
 
     @ti.func
+    def circle(self, p: int):
+        """Disc p's stress circle: its radius R + delta and its centre."""
+        return self.particles.props.radius[p] + ti.static(self.config.offset), self.particles.state.pos[p]
+
+    @ti.func
     def fit_densities(self, s: ti.template()):
         """Each measured disc's first-harmonic density fit (first_harmonic_fit) over the points
         of its circle whose stencils hold fluid only, into FluidState.link_fit; (0, 0, 0) where
@@ -719,8 +724,7 @@ class SurfaceStress:
         ti.loop_config(serialize=self.serial)
         for m in range(self.measured.count[None]):
             p = self.measured.ids[m]
-            radius = self.particles.props.radius[p] + ti.static(self.config.offset)
-            centre = self.particles.state.pos[p]
+            radius, centre = self.circle(p)
             normal_matrix = tm.mat3(0.0)
             moments = tm.vec3(0.0)
             for k in range(n_points):
@@ -764,8 +768,7 @@ class SurfaceStress:
         ti.loop_config(serialize=self.serial)
         for m in range(self.measured.count[None]):
             p = self.measured.ids[m]
-            radius = self.particles.props.radius[p] + ti.static(self.config.offset)
-            centre = self.particles.state.pos[p]
+            radius, centre = self.circle(p)
             u_p = self.particles.state.vel[p]
             d_s = 2.0 * math.pi * radius / n_points
             force = s.exchange[p]
